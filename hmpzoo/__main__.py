@@ -1,0 +1,3 @@
+from hmpzoo.cli.app import main
+
+main()

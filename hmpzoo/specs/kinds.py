@@ -1,0 +1,23 @@
+"""Every kind of spec file, by the value of its top-level `kind:` key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hmpzoo.specs.base import Spec
+from hmpzoo.specs.loader import SpecError, read_spec, validate
+from hmpzoo.specs.run import RunSpec
+
+SPEC_KINDS: dict[str, type[Spec]] = {
+    "run": RunSpec,
+}
+
+
+def load_any(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Spec:
+    """Load a spec file as the model its `kind:` names (default `run`)."""
+    data, locs = read_spec(path, overrides)
+    kind = data.get("kind", "run")
+    if kind not in SPEC_KINDS:
+        f, line = locs.get(("kind",), (str(path), 0))
+        raise SpecError(f"{f}:{line}: kind: unknown spec kind {kind!r} (expected one of: {', '.join(SPEC_KINDS)})")
+    return validate(SPEC_KINDS[kind], data, locs, str(path))
