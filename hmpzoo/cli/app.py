@@ -6,7 +6,7 @@ import sys
 
 import typer
 
-from hmpzoo.cli import assets, sim, spec
+from hmpzoo.cli import assets, sim, spec, train
 from hmpzoo.cli.errors import UserError, run_guarded
 
 app = typer.Typer(
@@ -19,6 +19,7 @@ app = typer.Typer(
 app.add_typer(spec.app, name="spec")
 app.add_typer(assets.app, name="assets")
 app.add_typer(sim.app, name="sim")
+app.command("train")(train.train_cmd)
 
 
 def main() -> None:

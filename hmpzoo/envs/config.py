@@ -30,9 +30,7 @@ class RandomizationSpec(Spec):
     enabled: bool = True
     foot_friction: Range = (0.3, 1.2)
     torso_com_offset: tuple[Range, Range, Range] = ((-0.025, 0.025), (-0.05, 0.05), (-0.05, 0.05))
-    encoder_bias: float = Field(
-        0.01, ge=0, description="rad, uniform in [-b, b] per joint, fixed per episode"
-    )
+    encoder_bias: float = Field(0.01, ge=0, description="rad, uniform in [-b, b] per joint, fixed per episode")
     push: PushSpec = PushSpec()
 
     @model_validator(mode="after")

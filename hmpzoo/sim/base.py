@@ -15,6 +15,11 @@ from torch import Tensor
 
 from hmpzoo.assets.robot import Robot
 from hmpzoo.sim.config import SimSpec
+from hmpzoo.sim.kinematics import nominal_state
+
+
+class SimError(RuntimeError):
+    """A simulation failure the user can act on (the message says how)."""
 
 
 class Sim(ABC):
@@ -36,9 +41,12 @@ class Sim(ABC):
     self_contact: Tensor  # (N,) bool, two robot geoms touch
     sensordata: Tensor  # (N, nsensordata) the model's sensors (IMU gyro, velocimeter, ...)
     nan_reset: Tensor  # (N,) bool, the world went non-finite in the last step and was reset
+    overflowed: Tensor  # (N,) bool, a contact/constraint buffer overflowed since the env's last reset
 
     # --- per-env parameters ---------------------------------------------------------
     encoder_bias: Tensor  # (N, 29) rad, added to measured joint positions and seen by the PD loop
+    foot_friction: Tensor  # (N,) sliding friction of the feet's collision geoms (privileged info)
+    com_offset: dict[str, Tensor]  # body name -> (N, 3) COM shift, body frame, of bodies set so far
 
     @property
     def joint_pos(self) -> Tensor:
@@ -75,6 +83,11 @@ class Sim(ABC):
         qvel = self.qvel[env_ids].clone()
         qvel[:, :6] += dv
         self.reset(env_ids, self.qpos[env_ids].clone(), qvel)
+
+    def reset_nominal(self, env_ids: Tensor) -> None:
+        """Reset envs `env_ids` (n,) to the nominal keyframe at rest."""
+        qpos, qvel = nominal_state(self.robot, len(env_ids), self.device)
+        self.reset(env_ids, qpos, qvel)
 
     def set_encoder_bias(self, env_ids: Tensor, bias: Tensor) -> None:
         """Encoder bias (n, 29) rad for envs `env_ids`."""

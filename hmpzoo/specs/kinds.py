@@ -7,9 +7,11 @@ from pathlib import Path
 from hmpzoo.specs.base import Spec
 from hmpzoo.specs.loader import SpecError, read_spec, validate
 from hmpzoo.specs.run import RunSpec
+from hmpzoo.train.config import TrainSpec
 
 SPEC_KINDS: dict[str, type[Spec]] = {
     "run": RunSpec,
+    "train": TrainSpec,
 }
 
 

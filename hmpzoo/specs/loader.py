@@ -33,9 +33,7 @@ def _compose(node: yaml.Node, path: Key, file: str, locs: dict[Key, Loc]) -> Any
             if not isinstance(key, str):
                 raise SpecError(f"{file}:{k.start_mark.line + 1}: keys must be strings, got {key!r}")
             if key in out:
-                raise SpecError(
-                    f"{file}:{k.start_mark.line + 1}: {'.'.join(map(str, (*path, key)))}: duplicate key"
-                )
+                raise SpecError(f"{file}:{k.start_mark.line + 1}: {'.'.join(map(str, (*path, key)))}: duplicate key")
             out[key] = _compose(v, (*path, key), file, locs)
         return out
     if isinstance(node, yaml.SequenceNode):
@@ -135,18 +133,12 @@ def _describe(err: dict, model: type[BaseModel], locs: dict[Key, Loc], file: str
     if err["type"] == "extra_forbidden":
         known = _fields_at(model, loc[:-1])
         hint = difflib.get_close_matches(str(loc[-1]), known, n=1)
-        msg = "unknown field" + (
-            f" (did you mean {hint[0]}?)" if hint else f" (expected one of: {', '.join(known)})"
-        )
+        msg = "unknown field" + (f" (did you mean {hint[0]}?)" if hint else f" (expected one of: {', '.join(known)})")
     elif err["type"] == "missing":
         msg = "required field is missing"
     else:
         msg = err["msg"]
-        if (
-            "input" in err
-            and err["type"] not in ("model_type", "dict_type")
-            and not isinstance(err["input"], dict)
-        ):
+        if "input" in err and err["type"] not in ("model_type", "dict_type") and not isinstance(err["input"], dict):
             msg += f" (got {err['input']!r})"
     return f"{where}: {field}: {msg}"
 

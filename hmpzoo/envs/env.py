@@ -1,0 +1,203 @@
+"""The rsl-rl VecEnv: simulation + task + action interface, with episodes, noise, pushes and history.
+
+One control step (50 Hz):
+  action (N, A) -> joint targets -> sim.step -> task.advance -> rewards, terminations
+  -> reset finished envs -> pushes -> observations (p_t noisy and clean, history of p).
+
+The task decides what is observed, rewarded and terminated; the env owns everything
+that is the same for every task. History semantics: the history group at time t holds
+[p_{t-H}, ..., p_{t-1}] (oldest first); p_t itself is its own group.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import torch
+from tensordict import TensorDict
+from torch import Tensor
+
+from hmpzoo.assets import g1
+from hmpzoo.envs.config import NoiseSpec, RandomizationSpec
+from hmpzoo.sim.base import Sim
+from hmpzoo.tasks.observations import PROPRIO_DIM, History, add_noise, noise_scale, proprio_clean
+
+
+class Task(Protocol):
+    """What a task adds to the env. Every method is batched over all envs or the given `env_ids`."""
+
+    episode_length_s: float
+
+    def bind(self, env: LocomotionEnv) -> None:
+        """Called once by the env: allocate per-env buffers on env.device."""
+
+    def reset(self, env_ids: Tensor) -> tuple[Tensor, Tensor]:
+        """Choose new episodes for `env_ids` (n,): initial qpos (n, 36), qvel (n, 35)."""
+
+    def advance(self) -> None:
+        """After the physics step: move commands / reference time forward."""
+
+    def rewards(self) -> dict[str, Tensor]:
+        """Weighted reward terms, each (N,), already multiplied by weight and dt."""
+
+    def terminated(self) -> Tensor:
+        """(N,) bool, the episode failed."""
+
+    def truncated(self) -> Tensor:
+        """(N,) bool, the episode ran out (time or reference), not a failure."""
+
+    def observations(self, p_noisy: Tensor, p_clean: Tensor) -> dict[str, Tensor]:
+        """Task groups added to {proprio, history}: e.g. `command` (N, 64), `critic` (N, D)."""
+
+
+class ActionInterface(Protocol):
+    """Maps policy actions to joint position targets (joint space, or HMP codes)."""
+
+    num_actions: int
+
+    def targets(self, actions: Tensor, env: LocomotionEnv) -> Tensor:
+        """actions (N, num_actions) -> joint targets (N, 29) rad; also sets env.joint_action (N, 29)."""
+
+    def reset(self, env_ids: Tensor) -> None: ...
+
+
+class JointPositionAction:
+    """target = q_nom + scale * a, with the per-motor scales of g1.ACTION_SCALE."""
+
+    num_actions = g1.NUM_JOINTS
+
+    def __init__(self, device: torch.device | str) -> None:
+        self.nominal = torch.tensor(g1.NOMINAL_JOINT_POS, device=device)
+        self.scale = torch.tensor(g1.ACTION_SCALE, device=device)
+
+    def targets(self, actions: Tensor, env: LocomotionEnv) -> Tensor:
+        env.joint_action = actions
+        return self.nominal + self.scale * actions
+
+    def reset(self, env_ids: Tensor) -> None:
+        pass
+
+
+class LocomotionEnv:
+    """An rsl-rl `VecEnv` over a batched G1 simulation (duck-typed: rsl-rl checks no base class)."""
+
+    def __init__(
+        self,
+        sim: Sim,
+        task: Task,
+        randomization: RandomizationSpec,
+        noise: NoiseSpec,
+        action: ActionInterface | None = None,
+        history_length: int = 10,
+        seed: int = 0,
+    ) -> None:
+        self.sim, self.task = sim, task
+        self.num_envs, self.device = sim.num_envs, sim.device
+        self.randomization, self.noise = randomization, noise
+        self.action = action or JointPositionAction(self.device)
+        self.num_actions = self.action.num_actions
+        self.dt = sim.spec.control_dt
+        self.max_episode_length = math.ceil(task.episode_length_s / self.dt)
+        self.cfg: dict = {}
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        n = self.num_envs
+        self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=self.device)
+        self.joint_action = torch.zeros(n, g1.NUM_JOINTS, device=self.device)  # a_t in joint space
+        self.prev_joint_action = torch.zeros_like(self.joint_action)
+        self.history = History(n, history_length, PROPRIO_DIM, self.device)
+        self._noise_scale = noise_scale(noise, self.device)
+        self._push_timer = torch.zeros(n, device=self.device)
+        # (N, 4) foot friction and torso COM offset (m, body frame): privileged critic input
+        self.physics_params = torch.tensor([[g1.FOOT_FRICTION, 0.0, 0.0, 0.0]], device=self.device).repeat(n, 1)
+        self._episode_sums: dict[str, Tensor] = {}
+        self._ids = torch.arange(n, device=self.device)
+        task.bind(self)
+        self._reset_envs(self._ids)
+        self._obs = self._observe()
+
+    # --- rsl-rl VecEnv -------------------------------------------------------------
+    def get_observations(self) -> TensorDict:
+        return self._obs
+
+    def step(self, actions: Tensor) -> tuple[TensorDict, Tensor, Tensor, dict]:
+        self.prev_joint_action = self.joint_action
+        targets = self.action.targets(actions, self)
+        self.sim.step(targets)
+        self.episode_length_buf += 1
+        self.task.advance()
+
+        terms = self.task.rewards()
+        reward = torch.stack(list(terms.values())).sum(0)
+        for k, v in terms.items():
+            self._episode_sums[k] = self._episode_sums.get(k, torch.zeros_like(v)) + v
+        terminated = self.task.terminated() | self.sim.nan_reset
+        truncated = self.task.truncated() | (self.episode_length_buf >= self.max_episode_length)
+        done = terminated | truncated
+        extras: dict = {"time_outs": truncated & ~terminated, "log": {}}
+        done_ids = done.nonzero().squeeze(-1)
+        if done_ids.numel() > 0:
+            extras["log"] = self._episode_log(done_ids)
+            self._reset_envs(done_ids)
+        self._push()
+        self._obs = self._observe()
+        return self._obs, reward, done, extras
+
+    # --- internals -----------------------------------------------------------------
+    def _reset_envs(self, env_ids: Tensor) -> None:
+        qpos, qvel = self.task.reset(env_ids)
+        self._randomize(env_ids)
+        self.sim.reset(env_ids, qpos, qvel)
+        self.episode_length_buf[env_ids] = 0
+        self.joint_action[env_ids] = 0.0
+        self.prev_joint_action[env_ids] = 0.0
+        self.history.reset(env_ids)
+        self.action.reset(env_ids)
+        self._push_timer[env_ids] = self._uniform(env_ids.numel(), *self.randomization.push.interval_s)
+
+    def _randomize(self, env_ids: Tensor) -> None:
+        r, n = self.randomization, env_ids.numel()
+        if not r.enabled:
+            return
+        friction = self._uniform(n, *r.foot_friction)
+        offset = torch.stack([self._uniform(n, lo, hi) for lo, hi in r.torso_com_offset], -1)
+        self.sim.set_foot_friction(env_ids, friction)
+        self.sim.set_com_offset(env_ids, g1.ANCHOR_BODY, offset)
+        self.physics_params[env_ids] = torch.cat((friction.unsqueeze(-1), offset), -1)
+        self.sim.set_encoder_bias(env_ids, self._uniform((n, g1.NUM_JOINTS), -r.encoder_bias, r.encoder_bias))
+
+    def _push(self) -> None:
+        p = self.randomization.push
+        if not (self.randomization.enabled and p.enabled):
+            return
+        self._push_timer -= self.dt
+        ids = (self._push_timer <= 0).nonzero().squeeze(-1)
+        if ids.numel() == 0:
+            return
+        n = ids.numel()
+        lim = torch.tensor(
+            [p.lin_vel_xy, p.lin_vel_xy, p.lin_vel_z, p.ang_vel, p.ang_vel, p.ang_vel], device=self.device
+        )
+        self.sim.kick(ids, (2 * torch.rand(n, 6, generator=self.generator, device=self.device) - 1) * lim)
+        self._push_timer[ids] = self._uniform(n, *p.interval_s)
+
+    def _observe(self) -> TensorDict:
+        p_clean = proprio_clean(self.sim, self.joint_action)
+        p = add_noise(p_clean, self._noise_scale, self.generator) if self.noise.enabled else p_clean
+        groups = {"proprio": p, "history": self.history.get(), **self.task.observations(p, p_clean)}
+        self.history.push(p)
+        return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
+
+    def _episode_log(self, ids: Tensor) -> dict[str, float]:
+        log = {}
+        for k, v in self._episode_sums.items():
+            log[f"Episode_Reward/{k}"] = (
+                v[ids] / (self.episode_length_buf[ids].float() * self.dt).clamp(min=self.dt)
+            ).mean()
+            v[ids] = 0.0
+        log["Episode/length_s"] = (self.episode_length_buf[ids].float() * self.dt).mean()
+        return log
+
+    def _uniform(self, shape: int | tuple[int, ...], lo: float, hi: float) -> Tensor:
+        shape = (shape,) if isinstance(shape, int) else shape
+        return lo + (hi - lo) * torch.rand(shape, generator=self.generator, device=self.device)

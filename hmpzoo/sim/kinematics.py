@@ -1,0 +1,81 @@
+"""Derivations both backends share, so the two agree by construction.
+
+Everything here is a pure function of the backend's raw buffers (torch or numpy)
+and the compiled model. MuJoCo conventions: `cvel` is the body's spatial velocity
+[angular(3), linear(3)] in world orientation, the linear part taken at the
+centre of mass of the body's kinematic tree (`subtree_com[body_rootid]`).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import torch
+from torch import Tensor
+
+from hmpzoo.assets.robot import Robot
+
+# Kinds of collision geom, the vocabulary of contact classification.
+GEOM_STATIC = 0  # world geoms (the floor)
+GEOM_LEFT_FOOT = 1
+GEOM_RIGHT_FOOT = 2
+GEOM_ROBOT = 3  # any other robot geom
+
+
+def body_lin_vel_w(cvel: Tensor, xpos: Tensor, root_com: Tensor, out: Tensor | None = None) -> Tensor:
+    """Linear velocity of each body frame origin, world frame: v_com + w x (xpos - com).
+
+    cvel: (N, B, 6) [ang, lin] at the tree's subtree COM, world orientation;
+    xpos: (N, B, 3) body frame origins, world frame; root_com: (N, 3) or (N, B, 3)
+    subtree COM of each body's root (`subtree_com[body_rootid]`). Returns (N, B, 3),
+    written into `out` when given (so callers can keep a stable view).
+    """
+    com = root_com.unsqueeze(1) if root_com.dim() == 2 else root_com
+    w, v = cvel[..., :3], cvel[..., 3:]
+    r = xpos - com
+    res = torch.linalg.cross(w, r, dim=-1).add_(v)
+    if out is None:
+        return res
+    out.copy_(res)
+    return out
+
+
+def geom_kinds(robot: Robot) -> np.ndarray:
+    """(ngeom,) int8: GEOM_STATIC for world geoms, GEOM_LEFT/RIGHT_FOOT for foot geoms, else GEOM_ROBOT."""
+    m = robot.model
+    kinds = np.where(m.geom_bodyid == 0, GEOM_STATIC, GEOM_ROBOT).astype(np.int8)
+    left = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "left_ankle_roll_link")
+    right = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "right_ankle_roll_link")
+    for g in robot.foot_geom_ids:
+        kinds[g] = GEOM_LEFT_FOOT if m.geom_bodyid[g] == left else GEOM_RIGHT_FOOT
+        if m.geom_bodyid[g] not in (left, right):
+            raise ValueError(f"foot geom {m.geom(g).name} is not on an ankle roll link")
+    return kinds
+
+
+def classify_contacts(k1, k2):
+    """Contact pairs by geom kind -> (left_foot, right_foot, self) boolean arrays (numpy or torch).
+
+    A foot contact is a foot geom touching a static (world) geom; a self contact
+    is two robot geoms touching (feet included). k1, k2: (C,) kinds of each pair's geoms.
+    """
+    s1, s2 = k1 == GEOM_STATIC, k2 == GEOM_STATIC
+    left = ((k1 == GEOM_LEFT_FOOT) & s2) | ((k2 == GEOM_LEFT_FOOT) & s1)
+    right = ((k1 == GEOM_RIGHT_FOOT) & s2) | ((k2 == GEOM_RIGHT_FOOT) & s1)
+    return left, right, ~s1 & ~s2
+
+
+def nominal_state(robot: Robot, n: int, device: torch.device | str = "cpu") -> tuple[Tensor, Tensor]:
+    """The nominal keyframe repeated n times: qpos (n, nq), qvel (n, nv) zeros, float32."""
+    qpos = torch.as_tensor(robot.nominal_qpos, dtype=torch.float32, device=device).expand(n, -1).clone()
+    return qpos, torch.zeros(n, robot.model.nv, dtype=torch.float32, device=device)
+
+
+# MuJoCo's own limit for a sane state (mjMAXVAL): beyond it mj_check* resets a world.
+MAX_STATE_VALUE = 1e10
+
+
+def bad_worlds(qpos: Tensor, qvel: Tensor) -> Tensor:
+    """(N,) bool: a world whose qpos (N, nq) or qvel (N, nv) holds NaN, Inf or |x| >= 1e10."""
+    ok = (qpos.abs() < MAX_STATE_VALUE).all(1) & (qvel.abs() < MAX_STATE_VALUE).all(1)
+    return ~ok

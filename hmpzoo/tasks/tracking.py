@@ -1,0 +1,205 @@
+"""Motion tracking (phase 1): follow a reference clip from the motion library.
+
+Rewards follow mjlab's tracking task, exp(-err / std^2) per term; the reference is
+re-anchored to the robot (heading and planar position of the anchor body) before
+body-level errors are taken, so that drift of the whole body is not punished
+twice. All functions are pure and batched over envs.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Literal
+
+import torch
+from pydantic import Field
+from torch import Tensor
+
+from hmpzoo.assets import g1
+from hmpzoo.specs.base import Spec
+from hmpzoo.utils.quat import angle_between, conjugate, multiply, projected_gravity, rotate, rotate_inverse, yaw_quat
+
+if TYPE_CHECKING:
+    from hmpzoo.envs.env import LocomotionEnv
+    from hmpzoo.motion.library import MotionLibrary
+
+
+class Term(Spec):
+    weight: float
+    std: float | None = None
+
+
+def _default_rewards() -> dict[str, Term]:
+    return {
+        "anchor_pos": Term(weight=0.5, std=0.3),
+        "anchor_ori": Term(weight=0.5, std=0.4),
+        "body_pos": Term(weight=1.0, std=0.3),
+        "body_ori": Term(weight=1.0, std=0.4),
+        "body_lin_vel": Term(weight=1.0, std=1.0),
+        "body_ang_vel": Term(weight=1.0, std=3.14),
+        "action_rate": Term(weight=-0.1),
+        "joint_limits": Term(weight=-10.0),
+        "self_collision": Term(weight=-10.0),
+    }
+
+
+class TrackingTaskSpec(Spec):
+    """The tracking task of phase 1 (mjlab's G1 tracking settings by default)."""
+
+    name: Literal["tracking"] = "tracking"
+    motions: Path = Field(description="motion-set spec (YAML), relative to the working directory")
+    episode_length_s: float = Field(10.0, gt=0)
+    rewards: dict[str, Term] = Field(default_factory=_default_rewards)
+    anchor_height_limit: float = Field(0.25, description="m, terminate beyond this anchor height error")
+    gravity_z_limit: float = Field(0.8, description="terminate beyond this anchor projected-gravity z difference")
+    end_effector_height_limit: float = Field(0.25, description="m, ankles and wrists")
+
+
+# --- pure term functions ---------------------------------------------------------------
+
+
+def reanchor(ref_pos: Tensor, ref_quat: Tensor, ref_anchor: int, robot_anchor_pos: Tensor, robot_anchor_quat: Tensor):
+    """Move the reference so its anchor has the robot's heading and planar position.
+
+    ref_pos (N, B, 3), ref_quat (N, B, 4) world; robot_anchor_pos (N, 3), robot_anchor_quat (N, 4).
+    Returns re-anchored positions (N, B, 3) and orientations (N, B, 4); anchor height stays the reference's.
+    """
+    ref_anchor_pos, ref_anchor_quat = ref_pos[:, ref_anchor], ref_quat[:, ref_anchor]
+    delta = yaw_quat(multiply(robot_anchor_quat, conjugate(ref_anchor_quat)))  # (N, 4)
+    origin = torch.cat((robot_anchor_pos[:, :2], ref_anchor_pos[:, 2:]), -1)
+    d = delta.unsqueeze(1).expand_as(ref_quat)
+    pos = origin.unsqueeze(1) + rotate(d, ref_pos - ref_anchor_pos.unsqueeze(1))
+    return pos, multiply(d, ref_quat)
+
+
+def exp_kernel(sq_err: Tensor, std: float) -> Tensor:
+    """exp(-err / std^2), err (N,)."""
+    return torch.exp(-sq_err / std**2)
+
+
+def mean_sq_pos_error(a: Tensor, b: Tensor) -> Tensor:
+    """(N, B, 3) x2 -> (N,) mean over bodies of squared distance."""
+    return (a - b).square().sum(-1).mean(-1)
+
+
+def mean_sq_angle_error(a: Tensor, b: Tensor) -> Tensor:
+    """(N, B, 4) x2 -> (N,) mean over bodies of squared geodesic angle."""
+    return angle_between(a, b).square().mean(-1)
+
+
+def joint_limit_violation(q: Tensor, limits: Tensor) -> Tensor:
+    """Sum over joints of how far q (N, 29) lies outside soft limits (29, 2): (N,) rad."""
+    return ((limits[:, 0] - q).clamp(min=0) + (q - limits[:, 1]).clamp(min=0)).sum(-1)
+
+
+class TrackingTask:
+    """Observations, rewards and terminations of motion tracking. Bound to one env."""
+
+    def __init__(self, spec: TrackingTaskSpec, library: MotionLibrary) -> None:
+        self.spec, self.lib = spec, library
+        self.episode_length_s = spec.episode_length_s
+
+    def bind(self, env: LocomotionEnv) -> None:
+        self.env, self.sim = env, env.sim
+        robot, dev, n = env.sim.robot, env.device, env.num_envs
+        self.tracked = torch.tensor(robot.body_ids(g1.TRACKED_BODIES), device=dev)
+        self.anchor = robot.body_ids([g1.ANCHOR_BODY])[0]
+        self.anchor_in_tracked = g1.TRACKED_BODIES.index(g1.ANCHOR_BODY)
+        self.ee_in_tracked = torch.tensor([g1.TRACKED_BODIES.index(b) for b in g1.END_EFFECTOR_BODIES], device=dev)
+        self.limits = torch.tensor(robot.soft_joint_limits, dtype=torch.float32, device=dev)
+        self.clip = torch.zeros(n, dtype=torch.long, device=dev)
+        self.frame = torch.zeros(n, dtype=torch.long, device=dev)
+        self._failed = torch.zeros(n, dtype=torch.bool, device=dev)
+        self._ref = None
+
+    # --- episodes --------------------------------------------------------------------
+    def reset(self, env_ids: Tensor) -> tuple[Tensor, Tensor]:
+        self.lib.update_failures(self.clip[env_ids], self.frame[env_ids], self._failed[env_ids])
+        clip, frame = self.lib.sample(env_ids.numel(), self.env.generator)
+        self.clip[env_ids], self.frame[env_ids] = clip, frame
+        self._ref = None
+        return self.lib.rsi(clip, frame, self.env.generator)
+
+    def advance(self) -> None:
+        self.frame = torch.minimum(self.frame + 1, self.lib.num_frames[self.clip] - 1)
+        self._ref = None
+
+    @property
+    def ref(self):
+        """The reference state at the current frame of every env (cached per step)."""
+        if self._ref is None:
+            self._ref = self.lib.state(self.clip, self.frame)
+        return self._ref
+
+    # --- rewards and terminations ----------------------------------------------------
+    def rewards(self) -> dict[str, Tensor]:
+        sim, ref, dt, w = self.sim, self.ref, self.env.dt, self.spec.rewards
+        t = self.tracked
+        robot_pos, robot_quat = sim.body_pos_w[:, t], sim.body_quat_w[:, t]
+        ref_pos, ref_quat = ref.body_pos_w[:, t], ref.body_quat_w[:, t]
+        a = self.anchor_in_tracked
+        rel_pos, rel_quat = reanchor(ref_pos, ref_quat, a, robot_pos[:, a], robot_quat[:, a])
+        err = {
+            "anchor_pos": (ref_pos[:, a] - robot_pos[:, a]).square().sum(-1),
+            "anchor_ori": angle_between(ref_quat[:, a], robot_quat[:, a]).square(),
+            "body_pos": mean_sq_pos_error(rel_pos, robot_pos),
+            "body_ori": mean_sq_angle_error(rel_quat, robot_quat),
+            "body_lin_vel": mean_sq_pos_error(ref.body_lin_vel_w[:, t], sim.body_lin_vel_w[:, t]),
+            "body_ang_vel": mean_sq_pos_error(ref.body_ang_vel_w[:, t], sim.body_ang_vel_w[:, t]),
+        }
+        penalty = {
+            "action_rate": (self.env.joint_action - self.env.prev_joint_action).square().sum(-1),
+            "joint_limits": joint_limit_violation(sim.qpos[:, 7:], self.limits),
+            "self_collision": sim.self_contact.float(),
+        }
+        out = {}
+        for name, term in w.items():
+            if name in err:
+                value = exp_kernel(err[name], term.std if term.std is not None else 1.0)
+            elif name in penalty:
+                value = penalty[name]
+            else:
+                raise KeyError(f"tracking task has no reward term {name!r} (known: {', '.join([*err, *penalty])})")
+            out[name] = term.weight * dt * value
+        self._rel_pos = rel_pos
+        return out
+
+    def terminated(self) -> Tensor:
+        sim, ref, s, a = self.sim, self.ref, self.spec, self.anchor_in_tracked
+        t = self.tracked
+        robot_pos, robot_quat = sim.body_pos_w[:, t], sim.body_quat_w[:, t]
+        height = (ref.body_pos_w[:, self.anchor, 2] - robot_pos[:, a, 2]).abs() > s.anchor_height_limit
+        g_ref = projected_gravity(ref.body_quat_w[:, self.anchor])[:, 2]
+        gravity = (g_ref - projected_gravity(robot_quat[:, a])[:, 2]).abs() > s.gravity_z_limit
+        ee = self.ee_in_tracked
+        ee_err = (self._rel_pos[:, ee, 2] - robot_pos[:, ee, 2]).abs() > s.end_effector_height_limit
+        self._failed = height | gravity | ee_err.any(-1)
+        return self._failed
+
+    def truncated(self) -> Tensor:
+        return self.frame >= self.lib.num_frames[self.clip] - 1
+
+    # --- observations ----------------------------------------------------------------
+    def observations(self, p_noisy: Tensor, p_clean: Tensor) -> dict[str, Tensor]:
+        sim, ref, t, a = self.sim, self.ref, self.tracked, self.anchor_in_tracked
+        command = self.lib.command(self.clip, self.frame)
+        anchor_pos, anchor_quat = sim.body_pos_w[:, self.anchor], sim.body_quat_w[:, self.anchor]
+        q = anchor_quat.unsqueeze(1).expand(-1, len(t), -1)
+        body_b = rotate_inverse(q, sim.body_pos_w[:, t] - anchor_pos.unsqueeze(1)).flatten(1)
+        rel_pos, rel_quat = reanchor(ref.body_pos_w[:, t], ref.body_quat_w[:, t], a, anchor_pos, anchor_quat)
+        ref_b = rotate_inverse(q, rel_pos - anchor_pos.unsqueeze(1)).flatten(1)
+        ori_err = multiply(conjugate(anchor_quat), rel_quat[:, a])
+        critic = torch.cat(
+            (
+                p_clean,
+                command,
+                rotate_inverse(sim.qpos[:, 3:7], sim.qvel[:, :3]),  # base linear velocity, base frame
+                sim.qpos[:, 2:3],
+                ori_err,
+                body_b,
+                ref_b,
+                self.env.physics_params,
+            ),
+            -1,
+        )
+        return {"command": command, "critic": critic}

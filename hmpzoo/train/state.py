@@ -1,0 +1,71 @@
+"""Training state on disk, safetensors only: models, optimizer, iteration. One state per run, overwritten.
+
+Files in the run folder:
+  training_state.safetensors   actor.* critic.* optim.<param index>.<exp_avg|exp_avg_sq|step>
+  training_state.json          iteration, learning rate, optimizer param groups, spec name
+Both are written to temporary names and renamed, so an interrupted save leaves the last one intact.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+
+STATE_FILE, META_FILE = "training_state.safetensors", "training_state.json"
+
+
+def optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], list[dict]]:
+    """Flatten an optimizer's state into named tensors and JSON-able param groups."""
+    sd = opt.state_dict()
+    tensors = {
+        f"optim.{i}.{k}": (v if torch.is_tensor(v) else torch.tensor(v)).detach().contiguous()
+        for i, st in sd["state"].items()
+        for k, v in st.items()
+    }
+    return tensors, sd["param_groups"]
+
+
+def load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], groups: list[dict]) -> None:
+    state: dict[int, dict] = {}
+    for name, v in tensors.items():
+        if name.startswith("optim."):
+            _, i, k = name.split(".", 2)
+            state.setdefault(int(i), {})[k] = v
+    opt.load_state_dict({"state": state, "param_groups": groups})
+
+
+def save_training_state(run_dir: Path, models: dict[str, torch.nn.Module], opt: torch.optim.Optimizer,
+                        meta: dict) -> None:  # fmt: skip
+    """Write models' state dicts, the optimizer and `meta` (iteration, ...) atomically into run_dir."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tensors = {f"{m}.{k}": v.detach().contiguous() for m, mod in models.items() for k, v in mod.state_dict().items()}
+    opt_tensors, groups = optimizer_tensors(opt)
+    tensors.update(opt_tensors)
+    tmp = run_dir / f".{STATE_FILE}.tmp"
+    save_file({k: v.cpu() for k, v in tensors.items()}, str(tmp))
+    meta_tmp = run_dir / f".{META_FILE}.tmp"
+    meta_tmp.write_text(json.dumps({**meta, "param_groups": groups}, indent=2))
+    os.replace(tmp, run_dir / STATE_FILE)
+    os.replace(meta_tmp, run_dir / META_FILE)
+
+
+def load_training_state(run_dir: Path, models: dict[str, torch.nn.Module], opt: torch.optim.Optimizer) -> dict:
+    """Restore models and optimizer from run_dir (strict keys and shapes); returns the saved meta.
+
+    Tensors are read on the CPU and copied into the models' (and optimizer's) devices.
+    """
+    meta = json.loads((run_dir / META_FILE).read_text())
+    tensors = load_file(str(run_dir / STATE_FILE), device="cpu")
+    for m, mod in models.items():
+        prefix = f"{m}."
+        mod.load_state_dict({k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}, strict=True)
+    load_optimizer(opt, tensors, meta.pop("param_groups"))
+    return meta
+
+
+def has_training_state(run_dir: Path) -> bool:
+    return (run_dir / STATE_FILE).exists() and (run_dir / META_FILE).exists()

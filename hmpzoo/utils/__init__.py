@@ -1,0 +1,1 @@
+"""Small generic helpers shared by motion, tasks and evaluation (no simulator, no robot)."""
