@@ -23,10 +23,10 @@ def register(*errors: type[BaseException]) -> None:
     USER_ERRORS = (*USER_ERRORS, *errors)
 
 
-def run_guarded(app: typer.Typer) -> int:
+def run_guarded(app: typer.Typer, argv: list[str] | None = None) -> int:
     """Run the typer app; user errors print `error: ...` and give exit code 2."""
     try:
-        app(standalone_mode=False)
+        app(args=argv, prog_name="hmpzoo", standalone_mode=False)
     except USER_ERRORS as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

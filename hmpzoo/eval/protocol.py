@@ -16,12 +16,14 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from pathlib import Path
 from typing import Literal
 
 from pydantic import Field, PositiveFloat, PositiveInt, model_validator
 
 from hmpzoo.assets.g1 import TRACKED_BODIES
 from hmpzoo.specs.base import Spec
+from hmpzoo.specs.loader import SpecError, load_spec
 
 TASKS = ("tracking_fidelity", "velocity_tracking", "speed_progression", "navigation", "recovery", "codebook")
 Task = Literal["tracking_fidelity", "velocity_tracking", "speed_progression", "navigation", "recovery", "codebook"]
@@ -34,7 +36,8 @@ class MetricDef(Spec):
     stat: `mean` of `column` over the rows of `table` (NaN/null rows dropped),
     with a bootstrap CI and the std over rows; `rate`: share of True in a bool
     column, in percent; `ratio`: sum(column) / sum(denominator), CI by resampling
-    rows; `sum`: total, no CI. `where` keeps only rows whose columns equal the given values.
+    rows; `sum`: total, no CI. `where` keeps only rows whose columns equal the given values;
+    `scale` multiplies mean, ratio and sum (e.g. 100 to report a ratio in %).
     """
 
     name: str = Field(..., pattern=r"^[A-Za-z0-9_.@\-]+$")
@@ -47,13 +50,14 @@ class MetricDef(Spec):
     denominator: str | None = Field(None, description="ratio only: the column summed below the line")
     where: dict[str, Scalar] = Field(default_factory=dict)
     ci: bool = Field(True, description="compute a bootstrap 95% CI")
+    scale: float = Field(1.0, description="mean/ratio/sum: multiply by this (100 for a share in %)")
 
     @model_validator(mode="after")
     def _check(self) -> MetricDef:
         if (self.stat == "ratio") != (self.denominator is not None):
             raise ValueError("denominator is required for stat 'ratio' and only allowed there")
-        if self.stat == "rate" and self.unit != "%":
-            raise ValueError("stat 'rate' is a percentage: unit must be '%'")
+        if self.stat == "rate" and (self.unit != "%" or self.scale != 1.0):
+            raise ValueError("stat 'rate' is a percentage: unit must be '%' and scale 1")
         return self
 
     @property
@@ -88,7 +92,7 @@ class CommandRanges(Spec):
     vx_mps: Range = Range(low=-1.0, high=3.0)
     vy_mps: Range = Range(low=-1.0, high=1.0)
     wz_radps: Range = Range(low=-3.0, high=3.0)
-    resample_s: PositiveFloat = Field(10.0, description="a new command every this many seconds")
+    resample_s: PositiveFloat = Field(5.0, description="a new command every this many seconds")
     standing_share: float = Field(0.0, ge=0, le=1, description="share of commands that are exactly zero")
 
 
@@ -124,7 +128,7 @@ class SpeedProgressionSpec(Spec):
     heading_rad: float = 0.0
     heading_gain: PositiveFloat = Field(1.0, description="yaw-rate command = gain * heading error, 1/s")
     max_yaw_rate_radps: PositiveFloat = 1.0
-    active_depths: list[int] = Field(default_factory=lambda: [1, 2, 3, 5, 8])
+    active_depth: int | None = Field(None, ge=1, description="M_act; None: the policy's own depth")
 
     @model_validator(mode="after")
     def _check(self) -> SpeedProgressionSpec:
@@ -292,3 +296,22 @@ class ProtocolSpec(Spec):
             if m.name == name:
                 return m
         raise KeyError(f"protocol {self.name} has no metric {name!r}")
+
+
+def protocols_dir() -> Path:
+    """The shipped protocol specs: `specs/protocols/` of the hmpzoo checkout."""
+    return Path(__file__).resolve().parents[2] / "specs" / "protocols"
+
+
+def load_protocol(name_or_path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> ProtocolSpec:
+    """Load a protocol by file path or by name (`velocity_tracking` -> specs/protocols/velocity_tracking.yaml).
+
+    Raises SpecError (one line) for an unknown name or an invalid spec.
+    """
+    p = Path(name_or_path)
+    if not p.suffix and not p.exists():
+        p = protocols_dir() / f"{name_or_path}.yaml"
+        if not p.is_file():
+            known = sorted(f.stem for f in protocols_dir().glob("*.yaml"))
+            raise SpecError(f"unknown protocol {str(name_or_path)!r} (known: {', '.join(known)})")
+    return load_spec(ProtocolSpec, p, overrides)

@@ -317,7 +317,11 @@ def student_t_sf(t: float, df: float) -> float:
     """P(T > t) for Student's t with df degrees of freedom."""
     if math.isinf(df):
         return 0.5 * math.erfc(t / math.sqrt(2.0))
-    tail = 0.5 * betainc(0.5 * df, 0.5, df / (df + t * t))
+    t2 = t * t
+    if t2 < df:  # near 0: use 1 - x = t^2 / (df + t^2) directly, x itself would round to 1
+        tail = 0.5 * (1.0 - betainc(0.5, 0.5 * df, t2 / (df + t2)))
+    else:
+        tail = 0.5 * betainc(0.5 * df, 0.5, df / (df + t2))
     return tail if t > 0 else 1.0 - tail
 
 
@@ -392,3 +396,37 @@ def unpaired_bootstrap(
     dist = db - da
     lo, hi = _percentile(dist, level)
     return TestResult("bootstrap (unpaired)", est, lo, hi, _bootstrap_p(dist), est, n)
+
+
+def unpaired_ratio_bootstrap(
+    a_num,
+    a_den,
+    b_num,
+    b_den,
+    level: float = DEFAULT_LEVEL,
+    n_resamples: int = DEFAULT_RESAMPLES,
+    seed: int = DEFAULT_SEED,
+) -> TestResult:
+    """Bootstrap of sum(b_num)/sum(b_den) - sum(a_num)/sum(a_den), each sample's rows resampled on their own."""
+
+    def clean(num, den):
+        x, y = np.asarray(num, dtype=np.float64).reshape(-1), np.asarray(den, dtype=np.float64).reshape(-1)
+        keep = ~(np.isnan(x) | np.isnan(y))
+        return x[keep], y[keep]
+
+    (an, ad), (bn, bd) = clean(a_num, a_den), clean(b_num, b_den)
+    n = int(an.size + bn.size)
+    if an.size == 0 or bn.size == 0 or ad.sum() == 0 or bd.sum() == 0:
+        return TestResult("bootstrap (unpaired ratio)", *(float("nan"),) * 5, n)
+    est = float(bn.sum() / bd.sum() - an.sum() / ad.sum())
+
+    def stat(sn, sd):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return sn.sum(1) / sd.sum(1)
+
+    sa, sb = np.random.SeedSequence(seed).spawn(2)
+    da = bootstrap((an, ad), stat, n_resamples, int(sa.generate_state(1)[0]))
+    db = bootstrap((bn, bd), stat, n_resamples, int(sb.generate_state(1)[0]))
+    dist = db - da
+    lo, hi = _percentile(dist, level)
+    return TestResult("bootstrap (unpaired ratio)", est, lo, hi, _bootstrap_p(dist), est, n)

@@ -44,7 +44,7 @@ def kinematics_hash(model: mujoco.MjModel) -> str:
 
 @dataclass(frozen=True)
 class Clip:
-    """One reference motion at `fps` frames per second (T frames).
+    """One reference motion at `fps` frames per second (T frames); arrays are float32.
 
     joint_pos, joint_vel: (T, 29) rad, rad/s, in `joint_names` order.
     body_pos_w: (T, B, 3) m, world frame; body_quat_w: (T, B, 4) w x y z, world frame.
@@ -70,6 +70,8 @@ class Clip:
     meta: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        for k in _ARRAYS:  # float32 always: a fresh conversion equals its cached copy bit for bit
+            object.__setattr__(self, k, np.asarray(getattr(self, k), dtype=np.float32))
         t, b = len(self.joint_pos), len(self.body_names)
         want = {
             "joint_pos": (t, len(self.joint_names)),
@@ -134,7 +136,7 @@ class Clip:
         np.savez_compressed(
             tmp,
             fps=np.array([self.fps]),
-            **{k: getattr(self, k).astype(np.float32) for k in _ARRAYS},
+            **{k: getattr(self, k) for k in _ARRAYS},
             body_names=np.array(self.body_names),
             joint_names=np.array(self.joint_names),
             robot_hash=np.array(self.robot_hash),

@@ -4,6 +4,10 @@ A `Sim` holds `num_envs` G1 worlds. All state is exposed as torch tensors on
 `device`, refreshed after every `reset` and `step`. Quaternions are w x y z;
 `_w` is world frame. Body tensors index the 30 robot bodies in MuJoCo order
 (`robot.body_names`), world body excluded.
+
+The views are float32 and read-only by contract: on the mujoco backend they are
+copies of the float64 `MjData` state, on warp they are the state itself. Change
+state only through `reset`, `step` and `kick`.
 """
 
 from __future__ import annotations
@@ -20,6 +24,10 @@ from hmpzoo.sim.kinematics import nominal_state
 
 class SimError(RuntimeError):
     """A simulation failure the user can act on (the message says how)."""
+
+
+class SimOverflowError(SimError):
+    """A contact or constraint buffer overflowed: the physics of those worlds is wrong, not just slow."""
 
 
 class Sim(ABC):

@@ -22,21 +22,21 @@ GEOM_RIGHT_FOOT = 2
 GEOM_ROBOT = 3  # any other robot geom
 
 
-def body_lin_vel_w(cvel: Tensor, xpos: Tensor, root_com: Tensor, out: Tensor | None = None) -> Tensor:
-    """Linear velocity of each body frame origin, world frame: v_com + w x (xpos - com).
+def body_lin_vel_w(cvel, xpos, root_com, out):
+    """Linear velocity of each body frame origin, world frame: v_com + w x (xpos - com), into `out`.
 
     cvel: (N, B, 6) [ang, lin] at the tree's subtree COM, world orientation;
-    xpos: (N, B, 3) body frame origins, world frame; root_com: (N, 3) or (N, B, 3)
-    subtree COM of each body's root (`subtree_com[body_rootid]`). Returns (N, B, 3),
-    written into `out` when given (so callers can keep a stable view).
+    xpos: (N, B, 3) body frame origins, world frame; root_com: (N, B, 3) subtree COM
+    of each body's root (`subtree_com[:, body_rootid]`). out: (N, B, 3), written and
+    returned. Works on numpy arrays and torch tensors alike (elementwise ops only, so
+    the C backend's hot path never enters torch's intra-op thread pool).
     """
-    com = root_com.unsqueeze(1) if root_com.dim() == 2 else root_com
-    w, v = cvel[..., :3], cvel[..., 3:]
-    r = xpos - com
-    res = torch.linalg.cross(w, r, dim=-1).add_(v)
-    if out is None:
-        return res
-    out.copy_(res)
+    r = xpos - root_com
+    w0, w1, w2 = cvel[..., 0], cvel[..., 1], cvel[..., 2]
+    r0, r1, r2 = r[..., 0], r[..., 1], r[..., 2]
+    out[..., 0] = cvel[..., 3] + (w1 * r2 - w2 * r1)
+    out[..., 1] = cvel[..., 4] + (w2 * r0 - w0 * r2)
+    out[..., 2] = cvel[..., 5] + (w0 * r1 - w1 * r0)
     return out
 
 
@@ -63,6 +63,17 @@ def classify_contacts(k1, k2):
     left = ((k1 == GEOM_LEFT_FOOT) & s2) | ((k2 == GEOM_LEFT_FOOT) & s1)
     right = ((k1 == GEOM_RIGHT_FOOT) & s2) | ((k2 == GEOM_RIGHT_FOOT) & s1)
     return left, right, ~s1 & ~s2
+
+
+CONTACT_LEFT_FOOT, CONTACT_RIGHT_FOOT, CONTACT_SELF = 1, 2, 4
+
+
+def contact_pair_codes(kinds: np.ndarray) -> np.ndarray:
+    """(ngeom, ngeom) int8 lookup: the classify_contacts() verdict of each geom pair as bits
+    CONTACT_LEFT_FOOT | CONTACT_RIGHT_FOOT | CONTACT_SELF. kinds: (ngeom,) from geom_kinds()."""
+    k1, k2 = np.meshgrid(kinds, kinds, indexing="ij")
+    left, right, own = classify_contacts(k1, k2)
+    return (left * CONTACT_LEFT_FOOT + right * CONTACT_RIGHT_FOOT + own * CONTACT_SELF).astype(np.int8)
 
 
 def nominal_state(robot: Robot, n: int, device: torch.device | str = "cpu") -> tuple[Tensor, Tensor]:

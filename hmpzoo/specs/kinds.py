@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from hmpzoo.eval.protocol import ProtocolSpec
+from hmpzoo.motion.config import MotionSetSpec
 from hmpzoo.specs.base import Spec
 from hmpzoo.specs.loader import SpecError, read_spec, validate
 from hmpzoo.specs.run import RunSpec
@@ -11,6 +13,8 @@ from hmpzoo.train.config import TrainSpec
 
 SPEC_KINDS: dict[str, type[Spec]] = {
     "run": RunSpec,
+    "protocol": ProtocolSpec,
+    "motion_set": MotionSetSpec,
     "train": TrainSpec,
 }
 

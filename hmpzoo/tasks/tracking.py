@@ -118,7 +118,7 @@ class TrackingTask:
         clip, frame = self.lib.sample(env_ids.numel(), self.env.generator)
         self.clip[env_ids], self.frame[env_ids] = clip, frame
         self._ref = None
-        return self.lib.rsi(clip, frame, self.env.generator)
+        return self.lib.rsi(clip, frame, generator=self.env.generator)
 
     def advance(self) -> None:
         self.frame = torch.minimum(self.frame + 1, self.lib.num_frames[self.clip] - 1)

@@ -390,8 +390,8 @@ def load_module(cls: type[M], directory: str | os.PathLike[str], device: str | t
     config = read_config(d)
     try:
         module = cls.from_config(config)  # type: ignore[attr-defined]
-    except CheckpointError:
-        raise
+    except CheckpointError as e:
+        raise CheckpointError(f"{d / CONFIG_NAME}: {e}") from None
     except ValidationError as e:
         err = e.errors()[0]
         loc = ".".join(str(x) for x in err["loc"]) or "(top)"

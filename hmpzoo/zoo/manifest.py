@@ -139,7 +139,7 @@ class HubLocation(Spec):
     @field_validator("revision")
     @classmethod
     def _revision(cls, v: str) -> str:
-        return require_commit(v, "hub.revision")
+        return require_commit(v, "revision")
 
     @field_validator("subfolder")
     @classmethod

@@ -179,9 +179,7 @@ class _Handler(BaseHTTPRequestHandler):
         self._send(status, json.dumps(obj).encode(), {"Content-Type": "application/json", **(headers or {})})
 
     def _error(self, status: int, code: str, message: str, headers: dict[str, str] | None = None) -> None:
-        self._json(
-            status, {"error": message}, {"X-Error-Code": code, "X-Error-Message": message, **(headers or {})}
-        )
+        self._json(status, {"error": message}, {"X-Error-Code": code, "X-Error-Message": message, **(headers or {})})
 
     def _body(self) -> bytes:
         n = int(self.headers.get("Content-Length") or 0)
@@ -378,3 +376,49 @@ class _Handler(BaseHTTPRequestHandler):
             sha = hub._commit(r, branch, tree, head)
         host = self.headers.get("Host")
         self._json(200, {"commitUrl": f"http://{host}/{repo}/commit/{sha}", "commitOid": sha, "pullRequestUrl": None})
+
+
+# ----------------------------------------------------------------------------- pytest fixtures
+# Test modules import these by name from hub_server (the import needs a noqa for F401).
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def hub_server():
+    """A started HubServer, stopped after the test."""
+    server = HubServer().start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+@pytest.fixture
+def hf_cache(tmp_path, monkeypatch):
+    """An empty HF hub cache ($HF_HUB_CACHE) and hmpzoo cache ($HMPZOO_CACHE); offline and endpoint unset."""
+    cache = tmp_path / "hf-cache"
+    cache.mkdir()
+    monkeypatch.setenv("HF_HUB_CACHE", str(cache))
+    monkeypatch.setenv("HMPZOO_CACHE", str(tmp_path / "hmpzoo-cache"))
+    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
+    monkeypatch.delenv("HF_ENDPOINT", raising=False)
+    monkeypatch.setenv("HF_HUB_DISABLE_PROGRESS_BARS", "1")
+    return cache
+
+
+def make_checkpoint(folder, seed: int = 0) -> dict[str, bytes]:
+    """Write a small real checkpoint (config.json + model.safetensors) into `folder`; -> {file: bytes}."""
+    from pathlib import Path
+
+    import torch
+
+    from hmpzoo.zoo.checkpoint import save_pretrained
+
+    g = torch.Generator().manual_seed(seed)
+    save_pretrained(
+        folder,
+        {"model": "tiny", "hidden": 8, "seed": seed},
+        {"w": torch.randn(8, 4, generator=g), "b": torch.zeros(8)},
+    )
+    return {n: (Path(folder) / n).read_bytes() for n in ("config.json", "model.safetensors")}

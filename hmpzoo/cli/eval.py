@@ -1,0 +1,42 @@
+"""`hmpzoo eval SPEC` (run protocols on policies) and `hmpzoo eval compare A B`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+from hmpzoo.cli.eval_compare import compare_cmd
+
+app = typer.Typer(help="Evaluate policies on protocols; compare results.", no_args_is_help=True)
+app.command("compare")(compare_cmd)
+
+
+@app.command("run")
+def run_cmd(
+    spec_file: Path = typer.Argument(..., help="an eval spec (specs/eval/*.yaml)"),
+    set_: list[str] = typer.Option([], "--set", help="override: dotted.key=value (repeatable)"),
+    out: Path = typer.Option(None, "--out", help="output folder (default: the spec's out_dir/name)"),
+    report: bool = typer.Option(None, "--report/--no-report", help="write report.md and plots"),
+) -> None:
+    """Run every protocol of the spec on every policy; print a table, write result.json (+ report) each."""
+    from hmpzoo.eval.config import EvalSpec
+    from hmpzoo.eval.protocol import load_protocol
+    from hmpzoo.eval.report import result_table
+    from hmpzoo.eval.runner import run_protocol, slug, write_outputs
+    from hmpzoo.specs.loader import load_spec
+
+    spec = load_spec(EvalSpec, spec_file, set_)
+    protocols = [load_protocol(p) for p in spec.protocols]  # all resolved before anything runs
+    root = out or spec.out_dir / spec.name
+    console = Console()
+    for protocol in protocols:
+        for ref in spec.policies:
+            console.print(f"[bold]{protocol.name}[/] v{protocol.version} · {ref} · {spec.sim.backend} "
+                          f"({protocol.num_envs} envs x {protocol.duration_s:g} s)")  # fmt: skip
+            result = run_protocol(protocol, ref, spec)
+            path = write_outputs(result, root / protocol.name / slug(ref), spec.report if report is None else report,
+                                 protocol.duration_s)  # fmt: skip
+            console.print(result_table(result))
+            console.print(f"[green]wrote[/] {path}  ({result.provenance.wall_time_s:.1f} s)")

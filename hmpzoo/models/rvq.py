@@ -1,0 +1,265 @@
+"""Residual vector quantizer: M stages of K codes in d dims, EMA codebooks, quantizer dropout.
+
+Stage m quantizes the residual left by stages 1..m-1 (r^(1) = y,
+r^(m+1) = r^(m) - e^(m)); y_hat = sum of the chosen codes of the active stages.
+
+- Codebooks are buffers, never parameters: no loss gradient reaches them. In
+  training mode each active stage updates its codebook by exponential moving
+  averages of the residuals assigned to each code (decay from the spec):
+      c_k <- decay c_k + (1 - decay) n_k,      s_k <- decay s_k + (1 - decay) sum_{i: k_i = k} r_i,
+      e_k =  s_k / c~_k,  c~_k = (c_k + eps) / (sum_j c_j + K eps) * sum_j c_j   (Laplace smoothing).
+- Initialisation: the first time a stage is used in training, its K codes are
+  set to K residuals of that batch drawn at random (c_k = 1, s_k = e_k).
+- Dead codes: after each EMA update, a code whose EMA cluster size c_k has
+  fallen below `dead_code_threshold` (in assignments per update; 0 disables the
+  rule) is re-initialised from a random residual of the current batch at that
+  stage, with c_k = 1, s_k = e_k. A revived code that is never chosen decays back
+  below the threshold after ln(1/threshold)/(1 - decay) updates (230 at the defaults).
+- Quantizer dropout: one M' ~ U{1..M} per training forward; stages > M' are
+  skipped (their indices are -1, they get no EMA update). Evaluation uses all M.
+- Gradient estimator per stage: the rotation trick (Fifty et al. 2025) or the
+  straight-through estimator; both leave the forward value equal to the code.
+- Commitment loss L_q = beta / M' * sum_{m <= M'} mean_batch mean_dims (r^(m) - sg(e^(m)))^2.
+  We average over dimensions (an MSE), as for every term of the distillation
+  loss: with the paper's ||y_hat|| = 0.44 in 128 dims, its L_m = 1.3e-3 matches
+  0.44^2 / 128, not 0.44^2.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from pydantic import Field, PositiveInt
+from torch import Tensor, nn
+
+from hmpzoo.specs.base import Spec
+
+
+class RVQSpec(Spec):
+    stages: PositiveInt = Field(8, description="M: number of residual stages")
+    codes: PositiveInt = Field(1024, description="K: codes per stage")
+    dim: PositiveInt = Field(128, description="d: code dimension")
+    decay: float = Field(0.99, gt=0.0, lt=1.0, description="EMA decay of the codebooks")
+    estimator: Literal["rotation", "ste"] = "rotation"
+    beta: float = Field(1.0, ge=0.0, description="commitment weight")
+    dropout: bool = Field(True, description="quantizer dropout: M' ~ U{1..M} per training forward")
+    laplace_eps: float = Field(1e-5, gt=0.0, description="Laplace smoothing of the cluster sizes")
+    dead_code_threshold: float = Field(
+        0.1, ge=0.0, description="EMA cluster size below which a code is re-initialised (0: never)"
+    )
+    eps: float = Field(1e-6, gt=0.0, description="norm guard of the rotation trick")
+
+
+def rotation_trick(u: Tensor, e: Tensor, eps: float = 1e-6) -> Tensor:
+    """lambda (u - 2 (u.r) r + 2 (u.u_hat) e_hat) with u_hat, e_hat, r, lambda detached.
+
+    u, e: (N, d) -> (N, d). Its value is e up to rounding; its Jacobian in u is
+    lambda (I - 2 r r^T + 2 e_hat u_hat^T), lambda = |e| / |u|, r = normalize(u_hat + e_hat).
+    r = 0 where |u_hat + e_hat| < eps (u and e opposite: the Jacobian is then the
+    reflection lambda (I - 2 u_hat u_hat^T)); norms are clamped at eps.
+
+    Precision: the detached geometry (u_hat, e_hat, r, lambda) is computed in float64,
+    because r is ill-conditioned for nearly opposite u and e (u_hat + e_hat cancels);
+    the product with u, which carries the gradient, runs in float32 at least
+    (float64 inputs stay float64, half inputs are promoted).
+    """
+    ct = torch.promote_types(u.dtype, torch.float32)
+    with torch.no_grad():
+        u64, e64 = u.detach().double(), e.detach().double()
+        un = u64.norm(dim=-1, keepdim=True)
+        en = e64.norm(dim=-1, keepdim=True)
+        u_hat = u64 / un.clamp_min(eps)
+        e_hat = e64 / en.clamp_min(eps)
+        s = u_hat + e_hat
+        sn = s.norm(dim=-1, keepdim=True)
+        r = torch.where(sn < eps, torch.zeros_like(s), s / sn.clamp_min(eps))
+        lam = en / un.clamp_min(eps)
+        u_hat, e_hat, r, lam = (x.to(ct) for x in (u_hat, e_hat, r, lam))
+    u = u.to(ct)
+    ur = (u * r).sum(-1, keepdim=True)
+    uu = (u * u_hat).sum(-1, keepdim=True)
+    return lam * (u - 2.0 * ur * r + 2.0 * uu * e_hat)
+
+
+def quantize_estimate(u: Tensor, e: Tensor, estimator: str, eps: float = 1e-6) -> Tensor:
+    """Forward value exactly e, gradient in u from the estimator. u, e: (N, d) -> (N, d) in u's dtype.
+
+    "ste": gradient passed unchanged (e + u - sg(u), the same estimator as u + sg(e - u)).
+    "rotation": gradient lambda R^T g from `rotation_trick`; rows with |u| or |e| below eps fall
+    back to STE. Written as e + (t - sg(t)) so the value is e bit for bit.
+    """
+    e = e.detach()
+    if estimator == "ste":
+        return e + (u - u.detach())
+    if estimator != "rotation":
+        raise ValueError(f"unknown estimator {estimator!r}")
+    t = rotation_trick(u, e, eps)
+    small = (u.detach().norm(dim=-1, keepdim=True) < eps) | (e.norm(dim=-1, keepdim=True) < eps)
+    t = torch.where(small, u.to(t.dtype), t)
+    return e + (t - t.detach()).to(u.dtype)
+
+
+@dataclass
+class RVQOutput:
+    """What one quantizer forward gives. N: batch, M: stages, d: dim; depth: active stages M'."""
+
+    yhat: Tensor  # (N, d) sum of the active stages' codes (value), gradient to y by the estimator
+    indices: Tensor  # (N, M) int64, -1 for inactive stages
+    codes: Tensor  # (N, M, d) chosen codes (detached), zero for inactive stages
+    residual_norms: Tensor  # (M + 1,) mean |r^(m+1)| after m stages (index 0: |y|); NaN beyond depth
+    perplexity: Tensor  # (M,) exp(entropy of the batch's code histogram); NaN for inactive stages
+    usage: Tensor  # (M,) fraction of the K codes chosen at least once in the batch; NaN inactive
+    revived: Tensor  # (M,) int64: dead codes re-initialised by this forward (training only)
+    commit_loss: Tensor  # () beta / M' * sum over active stages of mean (r - sg(e))^2
+    depth: int  # M'
+
+
+class ResidualVQ(nn.Module):
+    """y (N, d) -> RVQOutput; `lookup(indices, depth)` -> (N, d). See the module docstring.
+
+    Buffers (the checkpoint keys under this module): embed (M, K, d) the codes,
+    embed_sum (M, K, d) and cluster_size (M, K) the EMA state, initialised (M,) bool.
+    """
+
+    def __init__(self, spec: RVQSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        M, K, d = spec.stages, spec.codes, spec.dim
+        embed = torch.randn(M, K, d) / math.sqrt(d)
+        self.register_buffer("embed", embed)
+        self.register_buffer("embed_sum", embed.clone())
+        self.register_buffer("cluster_size", torch.ones(M, K))
+        self.register_buffer("initialised", torch.zeros(M, dtype=torch.bool))
+
+    # ------------------------------------------------------------------ forward
+
+    def sample_depth(self) -> int:
+        """M' ~ U{1..M} (global torch RNG) with dropout in training, else M."""
+        M = self.spec.stages
+        if self.training and self.spec.dropout:
+            return int(torch.randint(1, M + 1, ()).item())
+        return M
+
+    def forward(self, y: Tensor, depth: int | None = None) -> RVQOutput:
+        """y: (N, d). depth: active stages (default: sampled by `sample_depth`)."""
+        spec = self.spec
+        M, K = spec.stages, spec.codes
+        if y.ndim != 2 or y.shape[1] != spec.dim:
+            raise ValueError(f"ResidualVQ expects (N, {spec.dim}), got {tuple(y.shape)}")
+        depth = self.sample_depth() if depth is None else int(depth)
+        if not 1 <= depth <= M:
+            raise ValueError(f"depth must be in 1..{M}, got {depth}")
+        update = self.training
+        N = y.shape[0]
+        nan = float("nan")
+        indices = torch.full((N, M), -1, dtype=torch.long, device=y.device)
+        codes = y.new_zeros(N, M, spec.dim)
+        norms = torch.full((M + 1,), nan, device=y.device)
+        perplexity = torch.full((M,), nan, device=y.device)
+        usage = torch.full((M,), nan, device=y.device)
+        revived = torch.zeros(M, dtype=torch.long, device=y.device)
+        commit = y.new_zeros(())
+        yhat = torch.zeros_like(y)
+        residual = y
+        with torch.no_grad():
+            norms[0] = y.norm(dim=-1).mean()
+        for m in range(depth):
+            u = residual
+            if update and not bool(self.initialised[m]):
+                self._init_stage(m, u.detach())
+            idx = self._nearest(u.detach(), self.embed[m])
+            # A detached copy: no loss reaches the codebook, and in-place EMA updates cannot touch e.
+            e = self.embed[m][idx].detach().to(u.dtype)
+            yhat = yhat + quantize_estimate(u, e, spec.estimator, spec.eps)
+            commit = commit + (u - e).pow(2).mean()
+            residual = u - e
+            with torch.no_grad():
+                indices[:, m] = idx
+                codes[:, m] = e
+                norms[m + 1] = residual.norm(dim=-1).mean()
+                counts = torch.bincount(idx, minlength=K).to(torch.float32)
+                p = counts / N
+                perplexity[m] = torch.exp(-(p * torch.log(p.clamp_min(1e-30))).sum())
+                usage[m] = (counts > 0).float().mean()
+                if update:
+                    revived[m] = self._ema_update(m, u.detach(), idx, counts)
+        return RVQOutput(
+            yhat=yhat,
+            indices=indices,
+            codes=codes,
+            residual_norms=norms,
+            perplexity=perplexity,
+            usage=usage,
+            revived=revived,
+            commit_loss=spec.beta * commit / depth,
+            depth=depth,
+        )
+
+    def lookup(self, indices: Tensor, depth: int | None = None) -> Tensor:
+        """Sum of the codes of the first `depth` stages (default M): (N, M) int -> (N, d).
+
+        Indices of stages beyond depth are ignored (they may be -1); those of active
+        stages must lie in 0..K-1. Summed stage by stage, in the order `forward` sums.
+        """
+        M, K = self.spec.stages, self.spec.codes
+        depth = M if depth is None else int(depth)
+        if indices.ndim != 2 or indices.shape[1] != M:
+            raise ValueError(f"indices must be (N, {M}), got {tuple(indices.shape)}")
+        if not 0 <= depth <= M:
+            raise ValueError(f"depth must be in 0..{M}, got {depth}")
+        active = indices[:, :depth]
+        if active.numel() and bool(((active < 0) | (active >= K)).any()):
+            raise ValueError(f"code indices of the {depth} active stages must lie in 0..{K - 1}")
+        out = self.embed.new_zeros(indices.shape[0], self.spec.dim)
+        for m in range(depth):
+            out = out + self.embed[m][active[:, m]]
+        return out
+
+    # ------------------------------------------------------------------ codebook updates
+
+    @staticmethod
+    def _nearest(u: Tensor, codebook: Tensor) -> Tensor:
+        """argmin_k |u - e_k|^2 = argmax_k (2 u.e_k - |e_k|^2). u: (N, d), codebook: (K, d) -> (N,)."""
+        cb = codebook.to(u.dtype)
+        score = torch.addmm(-(cb * cb).sum(-1), u, cb.t(), alpha=2.0)
+        return score.max(dim=-1).indices
+
+    @torch.no_grad()
+    def _sample(self, u: Tensor, n: int) -> Tensor:
+        """n rows of u (N, d) at random: without replacement when N >= n."""
+        N = u.shape[0]
+        pick = torch.randperm(N, device=u.device)[:n] if n <= N else torch.randint(0, N, (n,), device=u.device)
+        return u[pick].to(self.embed.dtype)
+
+    @torch.no_grad()
+    def _init_stage(self, m: int, u: Tensor) -> None:
+        self.embed[m] = self._sample(u, self.spec.codes)
+        self.embed_sum[m] = self.embed[m]
+        self.cluster_size[m] = 1.0
+        self.initialised[m] = True
+
+    @torch.no_grad()
+    def _ema_update(self, m: int, u: Tensor, idx: Tensor, counts: Tensor) -> Tensor:
+        """One EMA step of stage m from residuals u (N, d) assigned to idx (N,); returns #revived."""
+        spec = self.spec
+        decay = spec.decay
+        sums = torch.zeros_like(self.embed_sum[m]).index_add_(0, idx, u.to(self.embed_sum.dtype))
+        self.cluster_size[m].mul_(decay).add_(counts.to(self.cluster_size.dtype), alpha=1.0 - decay)
+        self.embed_sum[m].mul_(decay).add_(sums, alpha=1.0 - decay)
+        c = self.cluster_size[m]
+        n = c.sum()
+        smoothed = (c + spec.laplace_eps) / (n + spec.codes * spec.laplace_eps) * n
+        self.embed[m] = self.embed_sum[m] / smoothed.unsqueeze(-1)
+        if spec.dead_code_threshold <= 0.0:
+            return torch.zeros((), dtype=torch.long, device=u.device)
+        dead = c < spec.dead_code_threshold
+        n_dead = dead.sum()
+        if bool(n_dead > 0):
+            fresh = self._sample(u, int(n_dead))
+            self.embed[m][dead] = fresh
+            self.embed_sum[m][dead] = fresh
+            self.cluster_size[m][dead] = 1.0
+        return n_dead

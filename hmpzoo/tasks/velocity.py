@@ -1,0 +1,152 @@
+"""Velocity tracking (phase 3): follow planar and yaw velocity commands in the base frame.
+
+Commands c = (vx*, vy*, wz*) are drawn uniformly from a range that a curriculum widens
+from forward walking to the final range, and resampled every `resample_s`. The robot
+starts at the nominal pose; a fall (the shared definition of `hmpzoo.eval.metrics`)
+ends the episode.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Literal
+
+import torch
+from pydantic import Field
+from torch import Tensor
+
+from hmpzoo.eval.metrics import is_fallen, tilt_rad
+from hmpzoo.specs.base import Spec
+from hmpzoo.utils.quat import projected_gravity, rotate_inverse
+
+if TYPE_CHECKING:
+    from hmpzoo.envs.env import LocomotionEnv
+
+Range = tuple[float, float]
+
+
+class CommandRange(Spec):
+    vx: Range = (-1.0, 3.0)
+    vy: Range = (-1.0, 1.0)
+    wz: Range = (-3.0, 3.0)
+
+
+class VelocityRewardSpec(Spec):
+    track_lin_vel: float = 1.0
+    track_ang_vel: float = 0.5
+    lin_vel_std: float = 0.5
+    ang_vel_std: float = 0.5
+    flat_orientation: float = -1.0
+    action_rate: float = -0.01
+    fall: float = -10.0
+
+
+class VelocityTaskSpec(Spec):
+    """Velocity commands, their curriculum, rewards and the episode length."""
+
+    name: Literal["velocity"] = "velocity"
+    episode_length_s: float = Field(20.0, gt=0)
+    resample_s: float = Field(10.0, gt=0, description="seconds between command resamples")
+    initial: CommandRange = CommandRange(vx=(0.0, 1.0), vy=(0.0, 0.0), wz=(0.0, 0.0))
+    final: CommandRange = CommandRange()
+    curriculum_iterations: int = Field(1500, ge=0, description="PPO iterations to widen initial -> final")
+    standing_share: float = Field(0.0, ge=0, le=1, description="share of commands that are exactly zero")
+    rewards: VelocityRewardSpec = VelocityRewardSpec()
+
+
+def lerp_range(a: Range, b: Range, level: float) -> Range:
+    return (a[0] + level * (b[0] - a[0]), a[1] + level * (b[1] - a[1]))
+
+
+def base_velocity(qpos: Tensor, qvel: Tensor) -> tuple[Tensor, Tensor]:
+    """Planar linear velocity (N, 2) and yaw rate (N,) in the base frame. qpos (N, 36), qvel (N, 35)."""
+    lin_b = rotate_inverse(qpos[:, 3:7], qvel[:, :3])
+    return lin_b[:, :2], qvel[:, 5]
+
+
+def track_lin_vel(command: Tensor, lin_vel_b: Tensor, std: float) -> Tensor:
+    """exp(-|c_xy - v_xy|^2 / std^2). command (N, 3), lin_vel_b (N, 2) -> (N,)."""
+    return torch.exp(-(command[:, :2] - lin_vel_b).square().sum(-1) / std**2)
+
+
+def track_ang_vel(command: Tensor, yaw_rate: Tensor, std: float) -> Tensor:
+    """exp(-(c_wz - wz)^2 / std^2). command (N, 3), yaw_rate (N,) -> (N,)."""
+    return torch.exp(-(command[:, 2] - yaw_rate).square() / std**2)
+
+
+class VelocityTask:
+    """Commands, rewards, terminations and observations of velocity tracking."""
+
+    def __init__(self, spec: VelocityTaskSpec) -> None:
+        self.spec = spec
+        self.episode_length_s = spec.episode_length_s
+        self.level = 0.0 if spec.curriculum_iterations > 0 else 1.0
+
+    def bind(self, env: LocomotionEnv) -> None:
+        self.env, self.sim = env, env.sim
+        n, dev = env.num_envs, env.device
+        self.command = torch.zeros(n, 3, device=dev)
+        self.timer = torch.zeros(n, device=dev)
+        self.nominal = env.sim.robot.nominal_qpos
+
+    def set_curriculum(self, iteration: int) -> None:
+        """Widen the command range linearly with the PPO iteration."""
+        ci = self.spec.curriculum_iterations
+        self.level = 1.0 if ci == 0 else min(1.0, iteration / ci)
+
+    def command_range(self) -> CommandRange:
+        i, f = self.spec.initial, self.spec.final
+        return CommandRange(**{k: lerp_range(getattr(i, k), getattr(f, k), self.level) for k in ("vx", "vy", "wz")})
+
+    def resample(self, env_ids: Tensor) -> None:
+        r, g, n = self.command_range(), self.env.generator, env_ids.numel()
+        lo = torch.tensor([r.vx[0], r.vy[0], r.wz[0]], device=self.env.device)
+        hi = torch.tensor([r.vx[1], r.vy[1], r.wz[1]], device=self.env.device)
+        command = lo + (hi - lo) * torch.rand(n, 3, generator=g, device=self.env.device)
+        if self.spec.standing_share > 0:
+            stand = torch.rand(n, generator=g, device=self.env.device) < self.spec.standing_share
+            command[stand] = 0.0
+        self.command[env_ids] = command
+        self.timer[env_ids] = self.spec.resample_s
+
+    def reset(self, env_ids: Tensor) -> tuple[Tensor, Tensor]:
+        self.resample(env_ids)
+        n, dev = env_ids.numel(), self.env.device
+        qpos = torch.as_tensor(self.nominal, dtype=torch.float32, device=dev).repeat(n, 1)
+        return qpos, torch.zeros(n, self.sim.qvel.shape[1], device=dev)
+
+    def advance(self) -> None:
+        self.timer -= self.env.dt
+        due = (self.timer <= 0).nonzero().squeeze(-1)
+        if due.numel():
+            self.resample(due)
+
+    def fallen(self) -> Tensor:
+        return is_fallen(tilt_rad(quat_w=self.sim.qpos[:, 3:7]))
+
+    def terminated(self) -> Tensor:
+        """Fallen (shared definition). Also records the velocity and fall state of this step
+        for evaluation, before the env resets the fallen worlds."""
+        self.last_fallen = self.fallen()
+        self.last_velocity = base_velocity(self.sim.qpos, self.sim.qvel)
+        return self.last_fallen
+
+    def rewards(self) -> dict[str, Tensor]:
+        w, dt = self.spec.rewards, self.env.dt
+        lin_b, yaw_rate = base_velocity(self.sim.qpos, self.sim.qvel)
+        g = projected_gravity(self.sim.qpos[:, 3:7])
+        action_rate = (self.env.joint_action - self.env.prev_joint_action).square().sum(-1)
+        return {
+            "track_lin_vel": w.track_lin_vel * dt * track_lin_vel(self.command, lin_b, w.lin_vel_std),
+            "track_ang_vel": w.track_ang_vel * dt * track_ang_vel(self.command, yaw_rate, w.ang_vel_std),
+            "flat_orientation": w.flat_orientation * dt * g[:, :2].square().sum(-1),
+            "action_rate": w.action_rate * dt * action_rate,
+            "fall": w.fall * self.fallen().float(),
+        }
+
+    def truncated(self) -> Tensor:
+        return torch.zeros_like(self.timer, dtype=torch.bool)
+
+    def observations(self, p_noisy: Tensor, p_clean: Tensor) -> dict[str, Tensor]:
+        lin_b = rotate_inverse(self.sim.qpos[:, 3:7], self.sim.qvel[:, :3])
+        critic = torch.cat((p_clean, self.command, lin_b, self.sim.qpos[:, 2:3], self.env.physics_params), -1)
+        return {"command": self.command, "critic": critic}
