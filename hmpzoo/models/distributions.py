@@ -22,7 +22,7 @@ adaptive learning rate. Three choices (``stored_params``), for T steps, N envs, 
 - ``"log_prob"`` (default): 4 T N bytes (0.39 MB); KL an unbiased sampled estimate.
 
 Measured peak of a PPO iteration at that size (buffer + transient, CPU, extrapolated from N = 16..64; see the
-benchmark): 8.7 GB, 7.3 GB and 2.3 GB respectively.
+benchmark): about 8.8, 7.2 and 2.3 GB respectively (0.2 GB between runs).
 
 - ``"log_softmax_fp16"`` stores the log-softmax (bounded to [-1e4, 0], so no fp16 overflow, unlike raw logits) in
   float16, two values bit-packed into each float32 element (``Tensor.view(torch.float32)``) so rsl-rl's float32
@@ -274,7 +274,7 @@ class _CategoricalLogProb(torch.autograd.Function):
         logits, lse, idx = ctx.saved_tensors
         g = grad.unsqueeze(-1)
         out = (logits - lse.unsqueeze(-1)).exp_().mul_(-g)
-        pass
+        out.scatter_add_(-1, idx, g.to(out.dtype))
         return out, None, None
 
 

@@ -53,18 +53,13 @@ class RVQSpec(Spec):
     eps: float = Field(1e-6, gt=0.0, description="norm guard of the rotation trick")
 
 
-def rotation_trick(u: Tensor, e: Tensor, eps: float = 1e-6) -> Tensor:
-    """lambda (u - 2 (u.r) r + 2 (u.u_hat) e_hat) with u_hat, e_hat, r, lambda detached.
+def _rotation_geometry(u: Tensor, e: Tensor, eps: float) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Detached u_hat, e_hat, r (N, d), lambda (N, 1) in u's compute dtype, and rows too small (N, 1).
 
-    u, e: (N, d) -> (N, d). Its value is e up to rounding; its Jacobian in u is
-    lambda (I - 2 r r^T + 2 e_hat u_hat^T), lambda = |e| / |u|, r = normalize(u_hat + e_hat).
-    r = 0 where |u_hat + e_hat| < eps (u and e opposite: the Jacobian is then the
+    Computed in float64: r = normalize(u_hat + e_hat) is ill-conditioned for nearly
+    opposite u and e (the sum cancels), and float32 would lose its direction.
+    r = 0 where |u_hat + e_hat| < eps (exactly opposite: the Jacobian is then the
     reflection lambda (I - 2 u_hat u_hat^T)); norms are clamped at eps.
-
-    Precision: the detached geometry (u_hat, e_hat, r, lambda) is computed in float64,
-    because r is ill-conditioned for nearly opposite u and e (u_hat + e_hat cancels);
-    the product with u, which carries the gradient, runs in float32 at least
-    (float64 inputs stay float64, half inputs are promoted).
     """
     ct = torch.promote_types(u.dtype, torch.float32)
     with torch.no_grad():
@@ -75,31 +70,67 @@ def rotation_trick(u: Tensor, e: Tensor, eps: float = 1e-6) -> Tensor:
         e_hat = e64 / en.clamp_min(eps)
         s = u_hat + e_hat
         sn = s.norm(dim=-1, keepdim=True)
-        r = torch.where(sn < eps, torch.zeros_like(s), s / sn.clamp_min(eps))
+        r = s * torch.where(sn < eps, 0.0, 1.0 / sn.clamp_min(eps))
         lam = en / un.clamp_min(eps)
-        u_hat, e_hat, r, lam = (x.to(ct) for x in (u_hat, e_hat, r, lam))
-    u = u.to(ct)
+        small = (un < eps) | (en < eps)
+        return u_hat.to(ct), e_hat.to(ct), r.to(ct), lam.to(ct), small
+
+
+def rotation_trick(u: Tensor, e: Tensor, eps: float = 1e-6) -> Tensor:
+    """The literal formula: lambda (u - 2 (u.r) r + 2 (u.u_hat) e_hat), u_hat, e_hat, r, lambda detached.
+
+    u, e: (N, d) -> (N, d) in float32 at least (float64 stays float64, half is promoted).
+    Its value is e up to rounding; its Jacobian in u is lambda (I - 2 r r^T + 2 e_hat u_hat^T),
+    lambda = |e| / |u|, r = normalize(u_hat + e_hat) (see `_rotation_geometry`).
+    The reference for `quantize_estimate`, which computes the same gradient directly.
+    """
+    u_hat, e_hat, r, lam, _ = _rotation_geometry(u, e, eps)
+    u = u.to(r.dtype)
     ur = (u * r).sum(-1, keepdim=True)
     uu = (u * u_hat).sum(-1, keepdim=True)
     return lam * (u - 2.0 * ur * r + 2.0 * uu * e_hat)
 
 
-def quantize_estimate(u: Tensor, e: Tensor, estimator: str, eps: float = 1e-6) -> Tensor:
-    """Forward value exactly e, gradient in u from the estimator. u, e: (N, d) -> (N, d) in u's dtype.
+class _RotationTrick(torch.autograd.Function):
+    """Forward: e. Backward: lambda (g - 2 r (r.g) + 2 u_hat (e_hat.g)) = (lambda R)^T g.
 
-    "ste": gradient passed unchanged (e + u - sg(u), the same estimator as u + sg(e - u)).
-    "rotation": gradient lambda R^T g from `rotation_trick`; rows with |u| or |e| below eps fall
-    back to STE. Written as e + (t - sg(t)) so the value is e bit for bit.
+    The same value and gradient as `rotation_trick` (up to rounding), without building
+    the forward product or autograd's graph of it: a third of the time on CPU.
+    """
+
+    @staticmethod
+    def forward(ctx, u: Tensor, e: Tensor, eps: float) -> Tensor:  # type: ignore[override]
+        u_hat, e_hat, r, lam, small = _rotation_geometry(u, e, eps)
+        # Rows with |u| or |e| below eps: lambda = 1, r = u_hat = 0, i.e. the STE's gradient g.
+        lam = torch.where(small, 1.0, lam)
+        keep = (~small).to(r.dtype)
+        ctx.save_for_backward(u_hat * keep, e_hat, r * keep, lam)
+        ctx.in_dtype = u.dtype
+        return e.detach().to(u.dtype).clone()
+
+    @staticmethod
+    def backward(ctx, g: Tensor) -> tuple[Tensor, None, None]:  # type: ignore[override]
+        u_hat, e_hat, r, lam = ctx.saved_tensors
+        g = g.to(r.dtype)
+        gr = (g * r).sum(-1, keepdim=True)
+        ge = (g * e_hat).sum(-1, keepdim=True)
+        grad = lam * (g - 2.0 * gr * r + 2.0 * ge * u_hat)
+        return grad.to(ctx.in_dtype), None, None
+
+
+def quantize_estimate(u: Tensor, e: Tensor, estimator: str, eps: float = 1e-6) -> Tensor:
+    """Forward value exactly e (bit for bit), gradient in u from the estimator. u, e: (N, d) -> (N, d).
+
+    "ste": gradient passed unchanged (e + u - sg(u): the estimator u + sg(e - u), exact in value).
+    "rotation": gradient lambda R^T g, R = I - 2 r r^T + 2 e_hat u_hat^T, as `rotation_trick`
+    gives it; rows with |u| or |e| below eps fall back to the STE. Output in u's dtype.
     """
     e = e.detach()
     if estimator == "ste":
-        return e + (u - u.detach())
+        return e.to(u.dtype) + (u - u.detach())
     if estimator != "rotation":
         raise ValueError(f"unknown estimator {estimator!r}")
-    t = rotation_trick(u, e, eps)
-    small = (u.detach().norm(dim=-1, keepdim=True) < eps) | (e.norm(dim=-1, keepdim=True) < eps)
-    t = torch.where(small, u.to(t.dtype), t)
-    return e + (t - t.detach()).to(u.dtype)
+    return _RotationTrick.apply(u, e, eps)
 
 
 @dataclass
@@ -133,6 +164,9 @@ class ResidualVQ(nn.Module):
         self.register_buffer("embed_sum", embed.clone())
         self.register_buffer("cluster_size", torch.ones(M, K))
         self.register_buffer("initialised", torch.zeros(M, dtype=torch.bool))
+        # Python-side "every stage initialised", so that training steps need no device sync for it.
+        self._ready = False
+        self.register_load_state_dict_post_hook(lambda module, _keys: setattr(module, "_ready", False))
 
     # ------------------------------------------------------------------ forward
 
@@ -168,7 +202,7 @@ class ResidualVQ(nn.Module):
             norms[0] = y.norm(dim=-1).mean()
         for m in range(depth):
             u = residual
-            if update and not bool(self.initialised[m]):
+            if update and not self._ready and not bool(self.initialised[m]):
                 self._init_stage(m, u.detach())
             idx = self._nearest(u.detach(), self.embed[m])
             # A detached copy: no loss reaches the codebook, and in-place EMA updates cannot touch e.
@@ -186,6 +220,8 @@ class ResidualVQ(nn.Module):
                 usage[m] = (counts > 0).float().mean()
                 if update:
                     revived[m] = self._ema_update(m, u.detach(), idx, counts)
+        if update and not self._ready:
+            self._ready = bool(self.initialised.all())
         return RVQOutput(
             yhat=yhat,
             indices=indices,
@@ -221,11 +257,16 @@ class ResidualVQ(nn.Module):
     # ------------------------------------------------------------------ codebook updates
 
     @staticmethod
-    def _nearest(u: Tensor, codebook: Tensor) -> Tensor:
-        """argmin_k |u - e_k|^2 = argmax_k (2 u.e_k - |e_k|^2). u: (N, d), codebook: (K, d) -> (N,)."""
+    def _nearest(u: Tensor, codebook: Tensor, chunk: int = 1024) -> Tensor:
+        """argmin_k |u - e_k|^2 = argmax_k (2 u.e_k - |e_k|^2). u: (N, d), codebook: (K, d) -> (N,).
+
+        Rows go in chunks so that the (chunk, K) score matrix stays in cache (2x faster on CPU).
+        """
         cb = codebook.to(u.dtype)
-        score = torch.addmm(-(cb * cb).sum(-1), u, cb.t(), alpha=2.0)
-        return score.max(dim=-1).indices
+        neg_sq, cbt = -(cb * cb).sum(-1), cb.t()
+        if u.shape[0] <= chunk:
+            return torch.addmm(neg_sq, u, cbt, alpha=2.0).max(dim=-1).indices
+        return torch.cat([torch.addmm(neg_sq, x, cbt, alpha=2.0).max(dim=-1).indices for x in u.split(chunk)])
 
     @torch.no_grad()
     def _sample(self, u: Tensor, n: int) -> Tensor:
@@ -255,11 +296,9 @@ class ResidualVQ(nn.Module):
         self.embed[m] = self.embed_sum[m] / smoothed.unsqueeze(-1)
         if spec.dead_code_threshold <= 0.0:
             return torch.zeros((), dtype=torch.long, device=u.device)
-        dead = c < spec.dead_code_threshold
-        n_dead = dead.sum()
-        if bool(n_dead > 0):
-            fresh = self._sample(u, int(n_dead))
-            self.embed[m][dead] = fresh
-            self.embed_sum[m][dead] = fresh
-            self.cluster_size[m][dead] = 1.0
-        return n_dead
+        dead = c < spec.dead_code_threshold  # (K,); applied with where: no device sync
+        fresh = self._sample(u, spec.codes)
+        self.embed[m] = torch.where(dead.unsqueeze(-1), fresh, self.embed[m])
+        self.embed_sum[m] = torch.where(dead.unsqueeze(-1), fresh, self.embed_sum[m])
+        self.cluster_size[m] = torch.where(dead, torch.ones_like(c), c)
+        return dead.sum()

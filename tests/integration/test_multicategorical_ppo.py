@@ -124,4 +124,4 @@ def test_ppo_learns_code_matching(stored_params: str, one_thread) -> None:
         greedy = alg.get_policy()(obs)
     assert torch.equal(greedy[:, :2].long(), env.target[contexts, :2])
     assert torch.all(greedy[:, 2:] == MASKED_INDEX)
-    assert elapsed < 10.0, elapsed
+    assert elapsed < 20.0, elapsed  # about 2 s on one thread

@@ -92,6 +92,8 @@ def repo(tmp_path, monkeypatch):
     (root / "leaderboards" / "velocity_tracking" / "leaderboard.yaml").write_text(BOARD)
     monkeypatch.setenv("HMPZOO_ZOO", str(zoo))
     monkeypatch.setenv("HMPZOO_LEADERBOARDS", str(root / "leaderboards"))
+    monkeypatch.setenv("HMPZOO_CACHE", str(tmp_path / "hmpzoo-cache"))
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hf-cache"))
     return SimpleNamespace(root=root, sha=sha, boards=root / "leaderboards", tmp=tmp_path)
 
 

@@ -290,3 +290,27 @@ def test_spec_validation() -> None:
         RVQSpec(decay=1.0)
     with pytest.raises(ValueError, match=r"expects \(N, 128\)"):
         ResidualVQ(RVQSpec())(torch.randn(4, 64))
+
+
+def test_loading_an_uninitialised_state_initialises_again() -> None:
+    torch.manual_seed(0)
+    q = ResidualVQ(RVQSpec(stages=2, codes=8, dim=4, dropout=False)).train()
+    fresh = {k: v.clone() for k, v in q.state_dict().items()}
+    q(torch.randn(32, 4))
+    assert q.initialised.all()
+    q.load_state_dict(fresh)
+    y = torch.randn(32, 4) + 100.0  # far from any earlier code
+    q(y)
+    assert q.initialised.all() and (q.embed[0].mean() > 50).item()
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fast_rotation_gradient_equals_autograd_of_the_literal_formula(dtype: torch.dtype) -> None:
+    u, e = (x.to(dtype) for x in _pairs(seed=7))
+    g = torch.randn(u.shape, generator=torch.Generator().manual_seed(8), dtype=dtype)
+    a = u.clone().requires_grad_(True)
+    (rotation_trick(a, e) * g).sum().backward()
+    b = u.clone().requires_grad_(True)
+    (quantize_estimate(b, e, "rotation") * g).sum().backward()
+    tol = 1e-5 if dtype == torch.float32 else 1e-12
+    torch.testing.assert_close(b.grad, a.grad, rtol=tol, atol=tol)
