@@ -139,7 +139,7 @@ class RVQOutput:
 
     yhat: Tensor  # (N, d) sum of the active stages' codes (value), gradient to y by the estimator
     indices: Tensor  # (N, M) int64, -1 for inactive stages
-    codes: Tensor  # (N, M, d) chosen codes (detached), zero for inactive stages
+    codes: tuple[Tensor, ...]  # depth tensors (N, d): the chosen code of each active stage (detached)
     residual_norms: Tensor  # (M + 1,) mean |r^(m+1)| after m stages (index 0: |y|); NaN beyond depth
     perplexity: Tensor  # (M,) exp(entropy of the batch's code histogram); NaN for inactive stages
     usage: Tensor  # (M,) fraction of the K codes chosen at least once in the batch; NaN inactive
@@ -190,13 +190,13 @@ class ResidualVQ(nn.Module):
         N = y.shape[0]
         nan = float("nan")
         indices = torch.full((N, M), -1, dtype=torch.long, device=y.device)
-        codes = y.new_zeros(N, M, spec.dim)
+        codes: list[Tensor] = []
         norms = torch.full((M + 1,), nan, device=y.device)
         perplexity = torch.full((M,), nan, device=y.device)
         usage = torch.full((M,), nan, device=y.device)
         revived = torch.zeros(M, dtype=torch.long, device=y.device)
         commit = y.new_zeros(())
-        yhat = torch.zeros_like(y)
+        yhat: Tensor | None = None
         residual = y
         with torch.no_grad():
             norms[0] = y.norm(dim=-1).mean()
@@ -207,12 +207,13 @@ class ResidualVQ(nn.Module):
             idx = self._nearest(u.detach(), self.embed[m])
             # A detached copy: no loss reaches the codebook, and in-place EMA updates cannot touch e.
             e = self.embed[m][idx].detach().to(u.dtype)
-            yhat = yhat + quantize_estimate(u, e, spec.estimator, spec.eps)
+            q = quantize_estimate(u, e, spec.estimator, spec.eps)
+            yhat = q if yhat is None else yhat + q  # the order `lookup` sums in
             commit = commit + (u - e).pow(2).mean()
             residual = u - e
+            codes.append(e)
             with torch.no_grad():
                 indices[:, m] = idx
-                codes[:, m] = e
                 norms[m + 1] = residual.norm(dim=-1).mean()
                 counts = torch.bincount(idx, minlength=K).to(torch.float32)
                 p = counts / N
@@ -225,7 +226,7 @@ class ResidualVQ(nn.Module):
         return RVQOutput(
             yhat=yhat,
             indices=indices,
-            codes=codes,
+            codes=tuple(codes),
             residual_norms=norms,
             perplexity=perplexity,
             usage=usage,

@@ -75,6 +75,7 @@ class WarpSim(Sim):
             self._overflow_mask = int(kinds.ALL) & ~int(kinds.ITERATIONS | kinds.LS_ITERATIONS)
             self._m.opt.warn_overflow = self._overflow_mask
             self._d = mjw.make_data(mjm, nworld=n, nconmax=spec.nconmax, njmax=spec.njmax)
+            wp.synchronize_device(dev)  # model/data uploads done before torch reads them
         m, d, t = self._m, self._d, wp.to_torch
 
         self.qpos, self.qvel = t(d.qpos), t(d.qvel)
@@ -110,6 +111,7 @@ class WarpSim(Sim):
         self._torch_streams: dict[int, object] = {}
         if dev.is_cuda and spec.cuda_graph:
             self._capture()
+            wp.synchronize_device(dev)
         self.reset_nominal(torch.arange(n, device=self.device))
 
     # --- warp sections ---------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""The HMP distillation objective (paper Eq. 10-14) and the lambda_m schedule, as pure functions.
+"""The HMP distillation objective (paper Sec. III-B) and the lambda_m schedule, as pure functions.
 
     L = lambda_a L_a + lambda_m L_m + lambda_r L_r + lambda_q L_q
     L_a = |a_hat - a_exp|^2,  L_m = |z_hat - z_prop|^2,

@@ -8,7 +8,9 @@ cleanly (with a save) so a GPU lease of a few minutes can train in pieces.
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import platform
 import time
 from dataclasses import dataclass
@@ -76,7 +78,8 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     torch.manual_seed(spec.seed)
     env = build_env(spec)
     cfg = rsl_rl_config(spec)
-    alg = PPO.construct_algorithm(env.get_observations(), env, cfg, str(env.device))
+    with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both models in full
+        alg = PPO.construct_algorithm(env.get_observations(), env, cfg, str(env.device))
     start_it = 0
     if resume and has_training_state(run_dir):
         meta = load_training_state(run_dir, {"actor": alg.actor, "critic": alg.critic}, alg.optimizer)
@@ -140,7 +143,7 @@ def _row(it, collect_s, learn_s, steps, mean_reward, episode_logs, losses, alg, 
         "steps_per_s": round(steps / (collect_s + learn_s), 1),
         "reward": float(mean_reward),
         "learning_rate": alg.learning_rate,
-        "action_std": float(alg.get_policy().output_std.mean()),
+        "action_std": float(alg.get_policy().output_std.detach().mean()),
         "device": device_name(torch.device(env.device)),
     }
     keys = sorted({k for d in episode_logs for k in d})

@@ -183,7 +183,8 @@ def test_dropout_only_first_stages_contribute() -> None:
     assert out.depth == 3
     assert (out.indices[:, 3:] == -1).all() and (out.indices[:, :3] >= 0).all()
     assert torch.equal(out.yhat, q.lookup(out.indices, 3))
-    assert (out.codes[:, 3:] == 0).all() and torch.isnan(out.perplexity[3:]).all()
+    assert len(out.codes) == 3 and torch.isnan(out.perplexity[3:]).all()
+    assert torch.equal(out.yhat, out.codes[0] + out.codes[1] + out.codes[2])
     # The commitment loss by hand over the 3 active stages.
     r, total = y.clone(), 0.0
     for m in range(3):

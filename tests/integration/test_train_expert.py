@@ -1,0 +1,55 @@
+"""A CPU smoke run of the expert's PPO training on the synthetic set: reward rises, resume continues."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+import torch
+
+from hmpzoo.specs.loader import load_spec
+from hmpzoo.train.config import TrainSpec
+from hmpzoo.train.ppo import LOG_FILE, train
+from hmpzoo.train.state import has_training_state
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _spec(tmp_path: Path, iterations: int) -> TrainSpec:
+    return load_spec(TrainSpec, ROOT / "specs/train/expert_smoke_cpu.yaml",
+                     [f"out_dir={tmp_path}", f"iterations={iterations}", "sim.num_envs=32", "sim.threads=1",
+                      f"task.motions={ROOT / 'specs/motions/synthetic_tiny.yaml'}"])  # fmt: skip
+
+
+def _rows(run: Path) -> list[dict]:
+    with open(run / LOG_FILE, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_reward_rises_and_resume_continues(tmp_path: Path) -> None:
+    s = train(_spec(tmp_path, 8), quiet=True)
+    assert (s.first_iteration, s.last_iteration) == (0, 8) and has_training_state(s.run_dir)
+    rewards = [float(r["reward"]) for r in _rows(s.run_dir)]
+    assert len(rewards) == 8 and all(map(torch.isfinite, torch.tensor(rewards)))
+    assert sum(rewards[-3:]) / 3 > sum(rewards[:2]) / 2, rewards
+
+    s2 = train(_spec(tmp_path, 10), resume=True, quiet=True)
+    assert (s2.first_iteration, s2.last_iteration) == (8, 10)
+    assert [int(r["iteration"]) for r in _rows(s.run_dir)] == list(range(1, 11))
+
+
+def test_refuses_to_overwrite_a_run(tmp_path: Path) -> None:
+    from hmpzoo.cli.errors import UserError
+
+    train(_spec(tmp_path, 1), quiet=True)
+    with pytest.raises(UserError, match="already holds a training state"):
+        train(_spec(tmp_path, 2), quiet=True)
