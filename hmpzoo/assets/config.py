@@ -16,6 +16,4 @@ class RobotSpec(Spec):
     name: Literal["g1"] = "g1"
     xml: Path | None = Field(None, description="g1.xml to use instead of mjlab 1.6.0's (else $HMPZOO_G1_XML)")
     physics_only: bool = Field(True, description="drop visual meshes (faster to compile, identical dynamics)")
-    self_collisions: bool = Field(
-        True, description="collide the robot's geoms with each other (the paper: on)"
-    )
+    self_collisions: bool = Field(True, description="collide the robot's geoms with each other (the paper: on)")

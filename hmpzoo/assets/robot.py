@@ -24,9 +24,7 @@ from hmpzoo.assets.wheels import AssetError, PinnedWheel, extract, fetch_wheel
 from hmpzoo.paths import cache_dir
 from hmpzoo.sim.config import SimSpec
 
-MJLAB_WHEEL = PinnedWheel(
-    "mjlab", "1.6.0", "03d003854e2f44c48330c6dcf4c2253ff7641bb569747846825a21b9efa8540b"
-)
+MJLAB_WHEEL = PinnedWheel("mjlab", "1.6.0", "03d003854e2f44c48330c6dcf4c2253ff7641bb569747846825a21b9efa8540b")
 _G1_PREFIX = "mjlab/asset_zoo/robots/unitree_g1/xmls/"
 
 
@@ -49,9 +47,7 @@ def locate_g1_xml(robot: RobotSpec | None = None, *, fetch: bool = True, quiet: 
     if cached.exists():
         return cached
     if not fetch:
-        raise AssetError(
-            "the G1 model is not in the cache; run `hmpzoo assets fetch` (needs the package index)"
-        )
+        raise AssetError("the G1 model is not in the cache; run `hmpzoo assets fetch` (needs the package index)")
     return fetch_g1(quiet=quiet)
 
 

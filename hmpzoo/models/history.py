@@ -26,9 +26,7 @@ class HistoryEncoder(nn.Module):
             layers += [nn.Conv1d(c_in, c, spec.kernel), nn.ELU()]
             c_in, t = c, t - spec.kernel + 1
         if t < 1:
-            raise ValueError(
-                f"history of {spec.length} steps is too short for {len(spec.channels)} convolutions"
-            )
+            raise ValueError(f"history of {spec.length} steps is too short for {len(spec.channels)} convolutions")
         self.conv = nn.Sequential(*layers)
         self.head = nn.Sequential(nn.Flatten(), nn.Linear(c_in * t, spec.out_dim), nn.ELU())
         self.obs_dim, self.length, self.out_dim = obs_dim, spec.length, spec.out_dim
@@ -38,9 +36,7 @@ class HistoryEncoder(nn.Module):
         return self.head(self.conv(history.transpose(1, 2)))
 
 
-def mlp(
-    in_dim: int, hidden: tuple[int, ...], out_dim: int | None, act: type[nn.Module] = nn.ELU
-) -> nn.Sequential:
+def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int | None, act: type[nn.Module] = nn.ELU) -> nn.Sequential:
     """Linear+activation layers; a last linear layer to out_dim when given."""
     layers: list[nn.Module] = []
     for h in hidden:
