@@ -61,4 +61,7 @@ def bench_cmd(
     m = res.machine
     what = m.get("gpu") or m["cpu"]
     ref = "raw 1 thread x threads" if res.raw_single is not None else "raw"
-    print(f"full / {ref}: {res.full_vs_reference:.0%}   ({what}, {m['cores']} cores, threads {res.threads})")
+    print(
+        f"full / {ref}: {res.full_vs_reference:.0%}, full / raw: {res.full_vs_raw:.0%}   "
+        f"({what}, {m['cores']} cores, threads {res.threads}, torch threads {res.torch_threads})"
+    )

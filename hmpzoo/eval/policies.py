@@ -14,6 +14,7 @@ tables look like and give every protocol a floor.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Protocol
 
 import torch
@@ -22,6 +23,9 @@ from torch import Tensor
 
 from hmpzoo.assets import g1
 from hmpzoo.cli.errors import UserError
+from hmpzoo.models.expert import ExpertPolicy
+from hmpzoo.zoo.checkpoint import read_config
+from hmpzoo.zoo.refs import checkpoint_hashes, resolve
 
 
 class Policy(Protocol):
@@ -64,11 +68,37 @@ class HoldCurrent:
 BUILTIN: dict[str, type] = {"zero_action": ZeroAction, "hold_current": HoldCurrent}
 
 
+class ExpertCheckpoint:
+    """A deployed motion-imitation expert (`model_type: expert`): reads proprio, history and command."""
+
+    def __init__(self, ref: str, folder: Path, device: torch.device | str) -> None:
+        self.name = ref
+        self.model = ExpertPolicy.from_pretrained(folder, device)
+        self.checkpoints = {"policy/model.safetensors": checkpoint_hashes(folder)["model.safetensors"]}
+        training = self.model.contract.get("training", {})
+        self.dataset = f"{training.get('motions', 'unknown motion set')} (trained on)"
+
+    def reset(self, env_ids: Tensor) -> None:
+        pass
+
+    def act(self, obs: TensorDict) -> Tensor:
+        return self.model(obs["proprio"], obs["history"], obs["command"])
+
+
+CHECKPOINT_POLICIES: dict[str, type] = {"expert": ExpertCheckpoint}
+
+
 def load_policy(ref: str, device: torch.device | str = "cpu") -> Policy:
-    """A policy from a reference: `builtin:NAME` (checkpoint references come with the model zoo)."""
+    """A policy from a reference: `builtin:NAME`, a zoo id, `hf://org/repo@<commit>/dir` or a local folder."""
     kind, _, name = ref.partition(":")
     if kind == "builtin":
         if name not in BUILTIN:
             raise UserError(f"unknown built-in policy {name!r} (known: {', '.join(BUILTIN)})")
         return BUILTIN[name]()
-    raise UserError(f"cannot resolve policy {ref!r}: expected builtin:NAME")
+    folder = resolve(ref)
+    model_type = read_config(folder).get("model_type")
+    if model_type not in CHECKPOINT_POLICIES:
+        raise UserError(
+            f"{ref}: a {model_type!r} checkpoint is not a policy (policies: {', '.join(CHECKPOINT_POLICIES)})"
+        )
+    return CHECKPOINT_POLICIES[model_type](ref, folder, device)

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from hmpzoo.cli.errors import UserError
-from hmpzoo.eval import velocity_tracking
+from hmpzoo.eval import navigation, recovery, speed_progression, velocity_tracking
 from hmpzoo.eval.policies import load_policy
 from hmpzoo.eval.protocol import ProtocolSpec
 from hmpzoo.eval.report import write_report
@@ -25,7 +25,12 @@ from hmpzoo.specs.run import RunSpec
 from hmpzoo.train.ppo import device_name
 
 Rollout = Callable[..., dict[str, Table]]
-ROLLOUTS: dict[str, Rollout] = {"velocity_tracking": velocity_tracking.run}
+ROLLOUTS: dict[str, Rollout] = {
+    "velocity_tracking": velocity_tracking.run,
+    "speed_progression": speed_progression.run,
+    "navigation": navigation.run,
+    "recovery": recovery.run,
+}
 
 
 def run_protocol(protocol: ProtocolSpec, policy_ref: str, run: RunSpec | None = None) -> Result:

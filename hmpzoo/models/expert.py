@@ -12,9 +12,10 @@ from pydantic import Field
 from rsl_rl.models import MLPModel
 from rsl_rl.modules import EmpiricalNormalization
 from tensordict import TensorDict
-from torch import Tensor
+from torch import Tensor, nn
 
-from hmpzoo.models.history import HistoryEncoder, HistoryEncoderSpec
+from hmpzoo.assets import g1
+from hmpzoo.models.history import HistoryEncoder, HistoryEncoderSpec, mlp
 from hmpzoo.specs.base import Spec
 
 
@@ -71,3 +72,98 @@ class ExpertActor(MLPModel):
         if self.obs_normalization:
             self.p_normalizer.update(obs["proprio"])
             self.m_normalizer.update(obs["command"])
+
+
+MODEL_TYPE, FORMAT_VERSION = "expert", 1
+
+
+def deployment_contract(robot_hash: str, control_dt: float) -> dict:
+    """What a controller must reproduce to run the policy: joints, gains, action map, rates."""
+    return {
+        "robot": "unitree_g1_29dof",
+        "robot_hash": robot_hash,
+        "joint_names": list(g1.JOINT_NAMES),
+        "nominal_joint_pos": list(g1.NOMINAL_JOINT_POS),
+        "action_scale": list(g1.ACTION_SCALE),
+        "kp": list(g1.KP),
+        "kd": list(g1.KD),
+        "effort_limit": list(g1.EFFORT_LIMIT),
+        "control_dt": control_dt,
+        "action": "joint target = nominal_joint_pos + action_scale * action",
+        "observation": "p_t (93) = [base ang vel (base frame), projected gravity, q - q_nom, qdot, a_prev]",
+    }
+
+
+class ExpertPolicy(nn.Module):
+    """The deployed expert: a = Dec(Enc([p̄, H(p̄_hist), m̄])), mean action, no training code needed.
+
+    p (N, 93), history (N, H, 93) oldest first, m (N, 64) -> a (N, 29).
+    Normalization is (x - mean) / (std + 0.01), with the statistics frozen at export.
+    """
+
+    EPS = 1e-2
+
+    def __init__(self, spec: ExpertSpec, obs_dim: int = 93, command_dim: int = 64, action_dim: int = 29) -> None:
+        super().__init__()
+        self.spec, self.obs_dim, self.command_dim, self.action_dim = spec, obs_dim, command_dim, action_dim
+        self.history_encoder = HistoryEncoder(obs_dim, spec.history)
+        hidden = (*spec.encoder_dims, spec.latent_dim, *spec.decoder_dims)
+        self.mlp = mlp(obs_dim + spec.history.out_dim + command_dim, hidden, action_dim)
+        for name, dim in (("p", obs_dim), ("m", command_dim)):
+            self.register_buffer(f"{name}_mean", torch.zeros(dim))
+            self.register_buffer(f"{name}_std", torch.ones(dim))
+        self.contract: dict = {}
+
+    def forward(self, p: Tensor, history: Tensor, m: Tensor) -> Tensor:
+        pn = (p - self.p_mean) / (self.p_std + self.EPS)
+        hn = (history - self.p_mean) / (self.p_std + self.EPS)
+        mn = (m - self.m_mean) / (self.m_std + self.EPS)
+        return self.mlp(torch.cat((pn, self.history_encoder(hn), mn), -1))
+
+    @classmethod
+    def from_actor(cls, actor: ExpertActor, spec: ExpertSpec, contract: dict) -> ExpertPolicy:
+        """Copy the trained rsl-rl actor's weights and normalizer statistics."""
+        policy = cls(spec, actor.p_dim, actor.m_dim, actor.distribution.output_dim)
+        policy.history_encoder.load_state_dict(actor.history_encoder.state_dict())
+        policy.mlp.load_state_dict(actor.mlp.state_dict())
+        with torch.no_grad():
+            policy.p_mean.copy_(actor.p_normalizer._mean.reshape(-1))
+            policy.p_std.copy_(actor.p_normalizer._std.reshape(-1))
+            policy.m_mean.copy_(actor.m_normalizer._mean.reshape(-1))
+            policy.m_std.copy_(actor.m_normalizer._std.reshape(-1))
+        policy.contract = contract
+        return policy.eval()
+
+    def config(self) -> dict:
+        return {
+            "model_type": MODEL_TYPE,
+            "format_version": FORMAT_VERSION,
+            "spec": self.spec.model_dump(mode="json"),
+            "dims": {"obs": self.obs_dim, "command": self.command_dim, "action": self.action_dim},
+            "contract": self.contract,
+        }
+
+    @classmethod
+    def from_config(cls, config: dict) -> ExpertPolicy:
+        from hmpzoo.zoo.checkpoint import CheckpointError
+
+        if config.get("model_type") != MODEL_TYPE or config.get("format_version") != FORMAT_VERSION:
+            raise CheckpointError(
+                f"not an hmpzoo expert v{FORMAT_VERSION} (model_type {config.get('model_type')!r}, "
+                f"format_version {config.get('format_version')!r})"
+            )
+        d = config["dims"]
+        policy = cls(ExpertSpec.model_validate(config["spec"]), d["obs"], d["command"], d["action"])
+        policy.contract = config.get("contract", {})
+        return policy
+
+    def save_pretrained(self, directory) -> dict[str, str]:
+        from hmpzoo.zoo.checkpoint import save_module
+
+        return save_module(directory, self, self.config())
+
+    @classmethod
+    def from_pretrained(cls, directory, device: str | torch.device = "cpu") -> ExpertPolicy:
+        from hmpzoo.zoo.checkpoint import load_module
+
+        return load_module(cls, directory, device).eval()

@@ -16,6 +16,10 @@ steps per second are `substeps` times that.
   thread pool; raw_single: the same on one thread. The issue's target compares
   full with raw_single x threads.
 - warp raw: ctrl + `mjw.step` x substeps (one CUDA graph on GPU).
+
+`full_vs_reference` is the issue's ratio (mujoco: full / (raw_single x threads));
+it assumes the cores are free. `full_vs_raw` compares with the threaded raw rate
+measured alongside, which a busy machine slows alike.
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ class BenchResult:
     raw_single: float | None = None  # mujoco: mj_step on one thread
     reference: float = 0.0  # mujoco: raw_single x threads; warp: raw
     full_vs_reference: float = 0.0
+    full_vs_raw: float = 0.0  # robust to a busy machine: both sides share the same cores
     rounds_full: list[float] = field(default_factory=list)
     rounds_raw: list[float] = field(default_factory=list)
     rounds_raw_single: list[float] = field(default_factory=list)
@@ -161,6 +166,7 @@ def run_bench(
             raw_single=med.get("raw_single"),
             reference=reference,
             full_vs_reference=med["full"] / reference,
+            full_vs_raw=med["full"] / med["raw"],
             rounds_full=rates["full"],
             rounds_raw=rates["raw"],
             rounds_raw_single=rates.get("raw_single", []),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from hmpzoo.eval.config import EvalSpec
 from hmpzoo.eval.protocol import ProtocolSpec
 from hmpzoo.motion.config import MotionSetSpec
 from hmpzoo.specs.base import Spec
@@ -16,6 +17,7 @@ SPEC_KINDS: dict[str, type[Spec]] = {
     "protocol": ProtocolSpec,
     "motion_set": MotionSetSpec,
     "train": TrainSpec,
+    "eval": EvalSpec,
 }
 
 

@@ -43,6 +43,7 @@ class VelocityRewardSpec(Spec):
 class VelocityTaskSpec(Spec):
     """Velocity commands, their curriculum, rewards and the episode length."""
 
+    kind: Literal["task"] = "task"
     name: Literal["velocity"] = "velocity"
     episode_length_s: float = Field(20.0, gt=0)
     resample_s: float = Field(10.0, gt=0, description="seconds between command resamples")

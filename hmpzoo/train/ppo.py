@@ -22,10 +22,11 @@ from rsl_rl.algorithms import PPO
 
 from hmpzoo.envs.build import build_env
 from hmpzoo.envs.env import LocomotionEnv
+from hmpzoo.models.expert import ExpertPolicy, deployment_contract
 from hmpzoo.train.config import TrainSpec
 from hmpzoo.train.state import has_training_state, load_training_state, save_training_state
 
-LOG_FILE = "train_log.csv"
+LOG_FILE, POLICY_DIR = "train_log.csv", "policy"
 
 
 def rsl_rl_config(spec: TrainSpec) -> dict:
@@ -121,18 +122,22 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
             info = f"reward/step {row['reward']:.4f}  episode {row['episode_length_s']:.1f} s"
             progress.update(task, completed=it, info=f"{info}  {row['steps_per_s']:,.0f} steps/s")
             if it % spec.save_interval == 0 or it == end_it:
-                _save(run_dir, alg, it, env)
+                _save(run_dir, alg, it, env, spec)
     if it % spec.save_interval != 0 and it != end_it:
-        _save(run_dir, alg, it, env)
+        _save(run_dir, alg, it, env, spec)
     wall = time.monotonic() - t0
     env.sim.close()
     return ChunkSummary(run_dir, start_it, it, wall, total_steps / max(wall, 1e-9))
 
 
-def _save(run_dir: Path, alg: PPO, it: int, env: LocomotionEnv) -> None:
+def _save(run_dir: Path, alg: PPO, it: int, env: LocomotionEnv, spec: TrainSpec) -> None:
+    """The training state, and the inference policy (run_dir/policy: config.json + model.safetensors)."""
     meta = {"iteration": it, "learning_rate": alg.learning_rate, "num_envs": env.num_envs,
             "device": device_name(torch.device(env.device))}  # fmt: skip
     save_training_state(run_dir, {"actor": alg.actor, "critic": alg.critic}, alg.optimizer, meta)
+    contract = deployment_contract(env.sim.robot.hash, env.dt)
+    contract["training"] = {"spec": spec.name, "motions": str(spec.task.motions), "iteration": it, **meta}
+    ExpertPolicy.from_actor(alg.get_policy(), spec.policy, contract).save_pretrained(run_dir / POLICY_DIR)
 
 
 def _row(it, collect_s, learn_s, steps, mean_reward, episode_logs, losses, alg, env) -> dict:
