@@ -12,7 +12,7 @@ from hmpzoo.train.config import TrainSpec
 def build_env(spec: TrainSpec) -> LocomotionEnv:
     """The tracking env of a train spec, on the spec's backend and device."""
     sim = make_sim(spec.robot, spec.sim)
-    library = MotionLibrary.from_spec(spec.task.motions, sim.robot, device=sim.device)
+    library = MotionLibrary.from_spec(spec.task.motions, sim.robot, device=sim.device, sampling=spec.task.sampling)
     task = TrackingTask(spec.task, library)
     return LocomotionEnv(sim, task, spec.randomization, spec.noise, seed=spec.seed,
                          history_length=spec.policy.history.length)  # fmt: skip

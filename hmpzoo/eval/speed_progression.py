@@ -101,12 +101,15 @@ def _speed_table(protocol: ProtocolSpec, cmd_h, ach_h, actions, fallen, hold_ste
         rows["action_rate"].append(M.action_rate(actions, mask))
         rows["fell"].append(~valid[end])
         rows["scored_s"].append(mask.sum(0).float() * dt)
-    cols = [Column(name="env", type="int"), Column(name="v_target_mps", type="float", unit="m/s"),
-            Column(name="v_mean_mps", type="float", unit="m/s", description="mean speed along the heading"),
-            Column(name="lin_vel_rmse_mps", type="float", unit="m/s", description="vs (v*, 0), heading frame"),
-            Column(name="action_rate", type="float", description="mean |a_t - a_{t-1}|, joint actions"),
-            Column(name="fell", type="bool", description="fallen by the end of this hold"),
-            Column(name="scored_s", type="float", unit="s", description="settled steps before the first fall")]
+    cols = [
+        Column(name="env", type="int"),
+        Column(name="v_target_mps", type="float", unit="m/s"),
+        Column(name="v_mean_mps", type="float", unit="m/s", description="mean speed along the heading"),
+        Column(name="lin_vel_rmse_mps", type="float", unit="m/s", description="vs (v*, 0), heading frame"),
+        Column(name="action_rate", type="float", description="mean |a_t - a_{t-1}|, joint actions"),
+        Column(name="fell", type="bool", description="fallen by the end of this hold"),
+        Column(name="scored_s", type="float", unit="s", description="settled steps before the first fall"),
+    ]
     return Table.from_columns(cols, {k: torch.cat(v) for k, v in rows.items()})  # fmt: skip
 
 

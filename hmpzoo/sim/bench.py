@@ -19,7 +19,8 @@ steps per second are `substeps` times that.
 
 `full_vs_reference` is the issue's ratio (mujoco: full / (raw_single x threads));
 it assumes the cores are free. `full_vs_raw` compares with the threaded raw rate
-measured alongside, which a busy machine slows alike.
+measured alongside, which a busy machine slows alike. `best` repeats the figures
+for the fastest round of each variant (the least disturbed on a shared machine).
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ class BenchResult:
     reference: float = 0.0  # mujoco: raw_single x threads; warp: raw
     full_vs_reference: float = 0.0
     full_vs_raw: float = 0.0  # robust to a busy machine: both sides share the same cores
+    best: dict = field(default_factory=dict)  # the fastest round of each variant and its ratios
     rounds_full: list[float] = field(default_factory=list)
     rounds_raw: list[float] = field(default_factory=list)
     rounds_raw_single: list[float] = field(default_factory=list)
@@ -167,6 +169,7 @@ def run_bench(
             reference=reference,
             full_vs_reference=med["full"] / reference,
             full_vs_raw=med["full"] / med["raw"],
+            best=_best(rates, used_threads if backend == "mujoco" else None),
             rounds_full=rates["full"],
             rounds_raw=rates["raw"],
             rounds_raw_single=rates.get("raw_single", []),
@@ -175,6 +178,18 @@ def run_bench(
     finally:
         sim.close()
         torch.set_num_threads(prev_threads)
+
+
+def _best(rates: dict[str, list[float]], threads: int | None) -> dict:
+    """Fastest round of each variant (the least disturbed on a shared machine) and the two ratios."""
+    best = {k: max(v) for k, v in rates.items()}
+    ref = best["raw_single"] * threads if threads else best["raw"]
+    return {
+        **best,
+        "reference": ref,
+        "full_vs_reference": best["full"] / ref,
+        "full_vs_raw": best["full"] / best["raw"],
+    }
 
 
 def _timed(sim: Sim, fn, steps: int, episode_steps: int, ids: torch.Tensor) -> float:

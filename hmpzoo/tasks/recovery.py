@@ -11,8 +11,9 @@ default as in the paper) from a fallen pose:
 - **lying fallback** (`lying_fallback: true`, used when the spec names no motion set or
   the set has no matching fall clip, e.g. the synthetic set): the nominal joint pose
   with the root pitched by +90 deg (on its front) or -90 deg (on its back), a random
-  heading and a few degrees of roll, at rest, lowered so that its lowest collision geom
-  is `lying_clearance_m` above the floor (computed once from the model's kinematics).
+  heading and up to 10 deg of roll about its long axis (towards its side), at rest,
+  lowered so that its lowest collision geom is `lying_clearance_m` above the floor
+  (computed once for the unrolled pose from the model's kinematics).
   It is a made-up pose, not a recorded fall; results of training on it say so in the
   task spec.
 
@@ -46,7 +47,7 @@ from hmpzoo.assets import g1
 from hmpzoo.eval.metrics import is_fallen, is_upright, tilt_rad
 from hmpzoo.specs.base import Spec
 from hmpzoo.tasks.velocity import CommandRange, base_velocity, track_ang_vel, track_lin_vel
-from hmpzoo.utils.quat import from_rpy, rotate_inverse, yaw
+from hmpzoo.utils.quat import from_rpy, multiply, rotate_inverse, yaw
 
 if TYPE_CHECKING:
     from hmpzoo.assets.robot import Robot
@@ -147,15 +148,19 @@ def sample_commands(r: CommandRange, n: int, standing_share: float, generator: t
     return c
 
 
-def lying_qpos(nominal_qpos: Tensor, face: Tensor, heading: Tensor, roll: Tensor, height_m: Tensor) -> Tensor:
+def lying_qpos(nominal_qpos: Tensor, face: Tensor, heading: Tensor, side_roll: Tensor, height_m: Tensor) -> Tensor:
     """The nominal joint pose lying on the floor: root pitched +90 deg (face = +1, on its front) or
-    -90 deg (face = -1, on its back), turned to `heading` and rolled by `roll` (rad).
+    -90 deg (face = -1, on its back), turned by `heading` about the vertical (rad), rolled by `side_roll`
+    (rad) about the pelvis z axis (the body's long axis, horizontal once lying).
 
-    nominal_qpos (36,); face, heading, roll, height_m (n,) -> (n, 36); root at (0, 0, height_m).
+    q = q_z(heading) q_y(face * 90 deg) q_z(side_roll). nominal_qpos (36,); face, heading, side_roll,
+    height_m (n,) -> (n, 36); root at (0, 0, height_m).
     """
+    zero = torch.zeros_like(heading)
+    lie = from_rpy(zero, face.to(heading.dtype) * 0.5 * math.pi, heading)
     qpos = nominal_qpos.expand(face.numel(), -1).clone()
     qpos[:, 2] = height_m
-    qpos[:, 3:7] = from_rpy(roll, face.float() * 0.5 * math.pi, heading)
+    qpos[:, 3:7] = multiply(lie, from_rpy(zero, zero, side_roll))
     return qpos
 
 
@@ -220,8 +225,8 @@ class FallenStarts:
         out = []
         for c in clips:
             s, f = int(lib.clip_start[c]), int(lib.num_frames[c])
-            mask = fallen_frame_mask(lib.body_quat_w[s : s + f, torso], lib.body_pos_w[s : s + f, pelvis, 2],
-                                     math.radians(self.spec.fallen_tilt_deg), self.spec.fallen_max_height_m)  # fmt: skip
+            tilt, low = math.radians(self.spec.fallen_tilt_deg), self.spec.fallen_max_height_m
+            mask = fallen_frame_mask(lib.body_quat_w[s : s + f, torso], lib.body_pos_w[s : s + f, pelvis, 2], tilt, low)
             idx = mask.nonzero().squeeze(-1)
             out.append(torch.stack((torch.full_like(idx, c), idx), -1))
         frames = torch.cat(out)
@@ -240,9 +245,9 @@ class FallenStarts:
         u = torch.rand(n, 3, generator=generator, device=dev)
         face = torch.where(u[:, 0] < 0.5, 1, -1)
         heading = (2.0 * u[:, 1] - 1.0) * math.pi
-        roll = (2.0 * u[:, 2] - 1.0) * math.radians(10.0)
+        side_roll = (2.0 * u[:, 2] - 1.0) * math.radians(10.0)
         height = torch.where(face > 0, self.lying_height[1], self.lying_height[-1]).float()
-        qpos = lying_qpos(self.nominal, face, heading, roll, height)
+        qpos = lying_qpos(self.nominal, face, heading, side_roll, height)
         return qpos, torch.zeros(n, self.nv, device=dev)
 
 

@@ -16,6 +16,7 @@ from pydantic import Field
 from torch import Tensor
 
 from hmpzoo.assets import g1
+from hmpzoo.motion.config import MotionSamplingSpec
 from hmpzoo.specs.base import Spec
 from hmpzoo.utils.quat import angle_between, conjugate, multiply, projected_gravity, rotate, rotate_inverse, yaw_quat
 
@@ -48,6 +49,7 @@ class TrackingTaskSpec(Spec):
 
     name: Literal["tracking"] = "tracking"
     motions: Path = Field(description="motion-set spec (YAML), relative to the working directory")
+    sampling: MotionSamplingSpec = Field(default_factory=MotionSamplingSpec, description="start states and RSI noise")
     episode_length_s: float = Field(10.0, gt=0)
     rewards: dict[str, Term] = Field(default_factory=_default_rewards)
     anchor_height_limit: float = Field(0.25, description="m, terminate beyond this anchor height error")
@@ -174,6 +176,10 @@ class TrackingTask:
         ee = self.ee_in_tracked
         ee_err = (self._rel_pos[:, ee, 2] - robot_pos[:, ee, 2]).abs() > s.end_effector_height_limit
         self._failed = height | gravity | ee_err.any(-1)
+        # what evaluation scores at this step, before the env resets the finished envs
+        self.last_terminated = self._failed
+        self.last_scored = (robot_pos, robot_quat, ref.body_pos_w[:, t], ref.body_quat_w[:, t], sim.qpos[:, 7:],
+                            ref.joint_pos)  # fmt: skip
         return self._failed
 
     def truncated(self) -> Tensor:

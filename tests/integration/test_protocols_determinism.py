@@ -1,0 +1,32 @@
+"""Determinism on the mujoco backend (issue 6 item 5): the same protocol and seed give the same aggregates and
+rows, twice in a row and whatever the thread count."""
+
+from __future__ import annotations
+
+import torch
+
+from hmpzoo.eval.protocol import load_protocol
+from hmpzoo.eval.runner import run_protocol
+from hmpzoo.sim.config import SimSpec
+from hmpzoo.specs.run import RunSpec
+
+torch.set_num_threads(1)
+
+
+def _run(threads: int, seed: int = 1):
+    p = load_protocol("velocity_tracking", ["num_envs=4", "duration_s=2", "bootstrap.n_resamples=500", f"seed={seed}"])
+    result = run_protocol(p, "builtin:hold_current", RunSpec(sim=SimSpec(threads=threads)))
+    aggs = [(a.name, a.value, a.ci_low, a.ci_high, a.std, a.n) for a in result.aggregates]
+    return aggs, result.tables
+
+
+def test_velocity_tracking_is_deterministic_across_runs_and_threads() -> None:
+    a1, t1 = _run(threads=1)
+    a1b, t1b = _run(threads=1)
+    a2, t2 = _run(threads=2)
+    assert a1 == a1b == a2
+    assert t1 == t1b == t2
+    rows = t1["episodes"].rows
+    assert len({r["lin_vel_rmse_mps"] for r in rows}) == len(rows)  # rows differ: random commands per env
+    a3, _ = _run(threads=1, seed=2)
+    assert a3 != a1  # the seed matters
