@@ -22,20 +22,24 @@ def run_cmd(
 ) -> None:
     """Run every protocol of the spec on every policy; print a table, write result.json (+ report) each."""
     from hmpzoo.eval.config import EvalSpec
+    from hmpzoo.eval.policies import load_policy
     from hmpzoo.eval.protocol import load_protocol
     from hmpzoo.eval.report import result_table
     from hmpzoo.eval.runner import run_protocol, slug, write_outputs
     from hmpzoo.specs.loader import load_spec
 
     spec = load_spec(EvalSpec, spec_file, set_)
-    protocols = [load_protocol(p) for p in spec.protocols]  # all resolved before anything runs
+    # everything is resolved (protocols, checkpoints) before anything runs or is written
+    protocols = [load_protocol(p) for p in spec.protocols]
+    device = "cpu" if spec.sim.backend == "mujoco" else spec.sim.device
+    policies = {ref: load_policy(ref, device) for ref in spec.policies}
     root = out or spec.out_dir / spec.name
     console = Console()
     for protocol in protocols:
         for ref in spec.policies:
             console.print(f"[bold]{protocol.name}[/] v{protocol.version} · {ref} · {spec.sim.backend} "
                           f"({protocol.num_envs} envs x {protocol.duration_s:g} s)")  # fmt: skip
-            result = run_protocol(protocol, ref, spec)
+            result = run_protocol(protocol, policies[ref], spec)
             path = write_outputs(result, root / protocol.name / slug(ref), spec.report if report is None else report,
                                  protocol.duration_s)  # fmt: skip
             console.print(result_table(result))

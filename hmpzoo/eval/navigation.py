@@ -44,7 +44,10 @@ def task_for(protocol: ProtocolSpec, num_envs: int) -> NavigationTask:
 
 @torch.inference_mode()
 def run(policy: Policy, sim: Sim, protocol: ProtocolSpec) -> dict[str, Table]:
-    """Roll out `policy` for protocol.duration_s on the scripted goals; table `episodes`."""
+    """Roll out `policy` for protocol.duration_s on the scripted goals; table `episodes`.
+
+    The policy observes {proprio (N, 93), history (N, 10, 93), command (N, 3) [goal x, goal y, distance]
+    heading frame m, critic}; a velocity-command policy would need its own goal-to-velocity layer."""
     n = sim.num_envs
     task = task_for(protocol, n)
     env = LocomotionEnv(sim, task, RandomizationSpec(enabled=False), NoiseSpec(enabled=False), seed=protocol.seed)

@@ -15,7 +15,7 @@ whose window runs past the end of the rollout without a recovery are censored (n
 counted). Times are those at the end of the control step, s.
 
 Tables: `episodes` (one row a rollout: falls, falls_counted, recovered, fell, kicks,
-fallen_s) and `falls` (one row a fall: env, t_fall_s, t_upright_s, recovery_time_s,
+fallen_s, sim_reset) and `falls` (one row a fall: env, t_fall_s, t_upright_s, recovery_time_s,
 recovered, censored), which the report draws as the recovery timeline.
 """
 
@@ -54,21 +54,29 @@ def _count(env: torch.Tensor, n: int) -> torch.Tensor:
 
 @torch.inference_mode()
 def run(policy: Policy, sim: Sim, protocol: ProtocolSpec) -> dict[str, Table]:
-    """Roll out `policy` for protocol.duration_s under kicks; tables `episodes` and `falls`."""
+    """Roll out `policy` for protocol.duration_s under kicks; tables `episodes` and `falls`.
+
+    The policy observes {proprio (N, 93), history (N, 10, 93), command (N, 3) [vx*, vy*, wz*] base frame,
+    critic}."""
     task = task_for(protocol)
     env = LocomotionEnv(sim, task, RandomizationSpec(enabled=False), NoiseSpec(enabled=False), seed=protocol.seed)
     steps, n, dev = round(protocol.duration_s / env.dt), env.num_envs, env.device
     fallen = torch.zeros(steps, n, dtype=torch.bool, device=dev)
     upright = torch.zeros(steps, n, dtype=torch.bool, device=dev)
     kicked = torch.zeros(steps, n, dtype=torch.bool, device=dev)
+    reset = torch.zeros(steps, n, dtype=torch.bool, device=dev)
     obs = env.get_observations()
     policy.reset(torch.arange(n, device=dev))
     for t in range(steps):
         obs, _, dones, _ = env.step(policy.act(obs))
-        fallen[t], upright[t], kicked[t] = task.last_fallen, task.last_upright, task.last_kicked
+        fallen[t], upright[t], kicked[t], reset[t] = task.last_fallen, task.last_upright, task.last_kicked, dones
         if dones.any():  # only a world that went non-finite (falls are not terminal)
             policy.reset(dones.nonzero().squeeze(-1))
-    fallen, upright, kicked = fallen.cpu(), upright.cpu(), kicked.cpu()
+    fallen, upright, kicked, reset = fallen.cpu(), upright.cpu(), kicked.cpu(), reset.cpu()
+    # a world the simulator had to reset (non-finite state) never recovers through that reset: from then on
+    # it counts as fallen and not upright
+    broken = torch.cumsum(reset.int(), 0) > 0
+    fallen, upright = fallen | broken, upright & ~broken
     ev = M.fall_events(fallen, upright, env.dt, protocol.recovery.recovery_window_s)
     dt = env.dt
     episodes = Table.from_columns(
@@ -77,10 +85,12 @@ def run(policy: Policy, sim: Sim, protocol: ProtocolSpec) -> dict[str, Table]:
          Column(name="falls_counted", type="int", description="falls whose recovery window is inside the rollout"),
          Column(name="recovered", type="int", description="falls upright again within the window"),
          Column(name="fell", type="bool"), Column(name="kicks", type="int"),
-         Column(name="fallen_s", type="float", unit="s", description="time with torso tilt > 70 deg")],
+         Column(name="fallen_s", type="float", unit="s", description="time with torso tilt > 70 deg"),
+         Column(name="sim_reset", type="bool", description="the world went non-finite and was reset")],
         {"env": torch.arange(n), "seed": [protocol.seed] * n, "falls": _count(ev.env, n),
          "falls_counted": _count(ev.env[~ev.censored], n), "recovered": _count(ev.env[ev.recovered], n),
-         "fell": fallen.any(0), "kicks": kicked.sum(0), "fallen_s": fallen.sum(0).float() * dt},
+         "fell": fallen.any(0), "kicks": kicked.sum(0), "fallen_s": fallen.sum(0).float() * dt,
+         "sim_reset": reset.any(0)},
     )  # fmt: skip
     t_up = torch.where(ev.upright_step >= 0, (ev.upright_step + 1).double() * dt, torch.nan)
     falls = Table.from_columns(

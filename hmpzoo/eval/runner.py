@@ -16,7 +16,7 @@ from pathlib import Path
 
 from hmpzoo.cli.errors import UserError
 from hmpzoo.eval import navigation, recovery, speed_progression, tracking_fidelity, velocity_tracking
-from hmpzoo.eval.policies import load_policy
+from hmpzoo.eval.policies import Policy, load_policy
 from hmpzoo.eval.protocol import ProtocolSpec
 from hmpzoo.eval.report import write_report
 from hmpzoo.eval.results import Result, Table, collect_provenance, make_result, write_result
@@ -34,15 +34,18 @@ ROLLOUTS: dict[str, Rollout] = {
 }
 
 
-def run_protocol(protocol: ProtocolSpec, policy_ref: str, run: RunSpec | None = None) -> Result:
-    """Score `policy_ref` on `protocol` with the robot and backend of `run` (num_envs from the protocol)."""
+def run_protocol(protocol: ProtocolSpec, policy_ref: str | Policy, run: RunSpec | None = None) -> Result:
+    """Score a policy (reference or loaded) on `protocol` with the robot and backend of `run`.
+
+    The number of envs is the protocol's, not `run.sim.num_envs`.
+    """
     run = run or RunSpec()
     if protocol.task not in ROLLOUTS:
         raise UserError(f"protocol {protocol.name}: task {protocol.task!r} has no runner yet "
                         f"(runnable: {', '.join(ROLLOUTS)})")  # fmt: skip
     sim_spec = run.sim.model_copy(update={"num_envs": protocol.num_envs})
     sim = make_sim(run.robot, sim_spec)
-    policy = load_policy(policy_ref, sim.device)
+    policy = load_policy(policy_ref, sim.device) if isinstance(policy_ref, str) else policy_ref
     t0 = time.monotonic()
     try:
         tables = ROLLOUTS[protocol.task](policy, sim, protocol)

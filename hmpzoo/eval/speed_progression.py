@@ -115,7 +115,10 @@ def _speed_table(protocol: ProtocolSpec, cmd_h, ach_h, actions, fallen, hold_ste
 
 @torch.inference_mode()
 def run(policy: Policy, sim: Sim, protocol: ProtocolSpec) -> dict[str, Table]:
-    """Roll out the progression in every env: tables `speed` (rollout x v*) and `episodes` (rollout)."""
+    """Roll out the progression in every env: tables `speed` (rollout x v*) and `episodes` (rollout).
+
+    The policy observes {proprio (N, 93), history (N, 10, 93), command (N, 3) [v*, 0, wz* of the heading
+    controller] base frame, critic}, as in velocity tracking."""
     p = protocol.speed_progression
     spec = VelocityTaskSpec(episode_length_s=p.duration_s + 1.0, resample_s=p.duration_s + 1.0,
                             curriculum_iterations=0)  # fmt: skip

@@ -25,6 +25,10 @@ def load_any(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> S
     """Load a spec file as the model its `kind:` names (default `run`)."""
     data, locs = read_spec(path, overrides)
     kind = data.get("kind", "run")
+    if kind == "task":  # task specs are picked by their `name:` (tracking, velocity, ...)
+        from hmpzoo.tasks.specs import load_task_spec
+
+        return load_task_spec(path, overrides)
     if kind not in SPEC_KINDS:
         f, line = locs.get(("kind",), (str(path), 0))
         raise SpecError(f"{f}:{line}: kind: unknown spec kind {kind!r} (expected one of: {', '.join(SPEC_KINDS)})")

@@ -14,6 +14,7 @@ import torch
 from pydantic import Field
 from torch import Tensor
 
+from hmpzoo.assets import g1
 from hmpzoo.eval.metrics import is_fallen, tilt_rad
 from hmpzoo.specs.base import Spec
 from hmpzoo.utils.quat import projected_gravity, rotate_inverse
@@ -88,6 +89,7 @@ class VelocityTask:
         self.command = torch.zeros(n, 3, device=dev)
         self.timer = torch.zeros(n, device=dev)
         self.nominal = env.sim.robot.nominal_qpos
+        self.torso = env.sim.robot.body_ids([g1.ANCHOR_BODY])[0]
 
     def set_curriculum(self, iteration: int) -> None:
         """Widen the command range linearly with the PPO iteration."""
@@ -122,7 +124,8 @@ class VelocityTask:
             self.resample(due)
 
     def fallen(self) -> Tensor:
-        return is_fallen(tilt_rad(quat_w=self.sim.qpos[:, 3:7]))
+        """The shared fall definition on the torso's tilt: (N,) bool."""
+        return is_fallen(tilt_rad(quat_w=self.sim.body_quat_w[:, self.torso]))
 
     def terminated(self) -> Tensor:
         """Fallen (shared definition). Also records the velocity and fall state of this step

@@ -28,7 +28,7 @@ def test_recovery_end_to_end(tmp_path: Path) -> None:
     episodes, falls = result.tables["episodes"].rows, result.tables["falls"].rows
     assert all(r["kicks"] == 3 for r in episodes)
     assert len(falls) == sum(r["falls"] for r in episodes) >= 4
-    assert all(r["fell"] and r["fallen_s"] > 0.5 for r in episodes)  # not terminal: it lies there
+    assert all(r["fell"] and r["fallen_s"] > 0.5 and not r["sim_reset"] for r in episodes)  # not terminal
     assert all(not f["recovered"] and f["t_upright_s"] is None and 0 < f["t_fall_s"] < 3.0 for f in falls)
     assert result.aggregate("recovered_share").value == 0.0
     assert result.aggregate("time_back_upright").n == 0  # no recovery, no time
