@@ -59,6 +59,7 @@ EXCLUDED_BODY_PAIRS: tuple[tuple[str, str], ...] = (
     ("pelvis", "right_hip_roll_link"),
 )
 FOOT_FRICTION = 0.6
+SELF_CONTACT_FORCE_N = 10.0  # a self contact counts (penalty, flags) above this normal force (mjlab)
 
 NATURAL_FREQ = 2.0 * math.pi * 10.0  # rad/s
 DAMPING_RATIO = 2.0

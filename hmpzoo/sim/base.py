@@ -46,7 +46,7 @@ class Sim(ABC):
     body_lin_vel_w: Tensor  # (N, 30, 3) linear velocity of each body frame origin, world frame
     body_ang_vel_w: Tensor  # (N, 30, 3) angular velocity, world frame
     foot_contact: Tensor  # (N, 2) bool, left/right foot touches the floor
-    self_contact: Tensor  # (N,) bool, two robot geoms touch
+    self_contact: Tensor  # (N,) bool, two robot geoms press with a normal force > g1.SELF_CONTACT_FORCE_N
     sensordata: Tensor  # (N, nsensordata) the model's sensors (IMU gyro, velocimeter, ...)
     nan_reset: Tensor  # (N,) bool, the world went non-finite in the last step and was reset
     overflowed: Tensor  # (N,) bool, a contact/constraint buffer overflowed since the env's last reset

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from hmpzoo.assets import g1
 from hmpzoo.assets.robot import Robot
 from hmpzoo.sim.base import Sim
 from hmpzoo.sim.config import SimSpec
@@ -54,6 +55,15 @@ def chunk_bounds(n: int, parts: int) -> list[tuple[int, int]]:
     """Split range(n) into `parts` contiguous, nearly equal [lo, hi) chunks."""
     edges = np.linspace(0, n, parts + 1).round().astype(int)
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+
+
+def self_contact_force(d: mujoco.MjData, j: int) -> float:
+    """Normal force (N) of contact j: its one row (condim 1) or the sum of its pyramid's rows."""
+    c = d.contact[j]
+    if c.efc_address < 0:
+        return 0.0
+    rows = 1 if c.dim == 1 else 2 * (c.dim - 1)
+    return float(d.efc_force[c.efc_address : c.efc_address + rows].sum())
 
 
 class MujocoSim(Sim):
@@ -157,8 +167,10 @@ class MujocoSim(Sim):
         self._sensordata[i] = d.sensordata
         if d.ncon:
             g = d.contact.geom
-            c = np.bitwise_or.reduce(self._pair_code[g[:, 0], g[:, 1]])
-            self._foot[i, 0], self._foot[i, 1], self._self[i] = c & 1, c & 2, c & 4
+            codes = self._pair_code[g[:, 0], g[:, 1]]
+            c = np.bitwise_or.reduce(codes)
+            self._foot[i, 0], self._foot[i, 1] = c & 1, c & 2
+            self._self[i] = any(self_contact_force(d, j) > g1.SELF_CONTACT_FORCE_N for j in np.flatnonzero(codes & 4))
         else:
             self._foot[i] = False
             self._self[i] = False

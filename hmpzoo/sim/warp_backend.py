@@ -36,6 +36,7 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from hmpzoo.assets import g1
 from hmpzoo.assets.robot import Robot
 from hmpzoo.sim.base import Sim, SimOverflowError
 from hmpzoo.sim.config import SimSpec
@@ -88,6 +89,7 @@ class WarpSim(Sim):
         self._qacc_warmstart, self._qfrc_applied = t(d.qacc_warmstart), t(d.qfrc_applied)
         self._xfrc_applied, self._time = t(d.xfrc_applied), t(d.time)
         self._contact_geom, self._contact_world, self._nacon = t(d.contact.geom), t(d.contact.worldid), t(d.nacon)
+        self._contact_efc, self._efc_force = t(d.contact.efc_address), t(d.efc.force)
         self._overflow_bits = t(d.overflow)
         self._friction, self._ipos = t(m.geom_friction), t(m.body_ipos)
         self._ipos0 = self._ipos[0].clone()
@@ -168,8 +170,12 @@ class WarpSim(Sim):
         valid = self._slot < self._nacon[0]
         g = self._contact_geom.long().clamp_(0, ngeom - 1)
         code = self._pair_code[g[:, 0], g[:, 1]] * valid
-        flags = (code.unsqueeze(1) & self._bits).ne(0).int()
         world = self._contact_world.long().clamp_(0, n - 1)
+        # a self contact counts above g1.SELF_CONTACT_FORCE_N of normal force (sum of its pyramid's rows)
+        adr = self._contact_efc.long()
+        normal = (self._efc_force[world.unsqueeze(1), adr.clamp(min=0)] * (adr >= 0)).sum(1)
+        code = torch.where(normal > g1.SELF_CONTACT_FORCE_N, code, code & ~CONTACT_SELF)
+        flags = (code.unsqueeze(1) & self._bits).ne(0).int()
         self._contact_flags.zero_().index_add_(0, world, flags)
         self.foot_contact.copy_(self._contact_flags[:, :2] > 0)
         self.self_contact.copy_(self._contact_flags[:, 2] > 0)
