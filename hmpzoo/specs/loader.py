@@ -117,7 +117,7 @@ def validate(model: type[M], data: dict[str, Any], locs: dict[Key, Loc], file: s
     try:
         return model.model_validate(data)
     except ValidationError as e:
-        raise SpecError(_describe(e.errors()[0], model, locs, file)) from None
+        raise SpecError(_describe(e.errors()[0], model, locs, file, data)) from None
 
 
 def load_spec(model: type[M], path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> M:
@@ -126,14 +126,16 @@ def load_spec(model: type[M], path: str | Path, overrides: list[str] | tuple[str
     return validate(model, data, locs, _display(Path(path).resolve()))
 
 
-def _describe(err: dict, model: type[BaseModel], locs: dict[Key, Loc], file: str) -> str:
-    loc: Key = tuple(p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-")))
+def _describe(err: dict, model: type[BaseModel], locs: dict[Key, Loc], file: str, data: Any = None) -> str:
+    loc = _data_path(tuple(p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-"))), data)
     where = _where(loc, locs, file)
     field = ".".join(map(str, loc)) or "(top level)"
     if err["type"] == "extra_forbidden":
         known = _fields_at(model, loc[:-1])
         hint = difflib.get_close_matches(str(loc[-1]), known, n=1)
-        msg = "unknown field" + (f" (did you mean {hint[0]}?)" if hint else f" (expected one of: {', '.join(known)})")
+        msg = "unknown field"
+        if hint or known:
+            msg += f" (did you mean {hint[0]}?)" if hint else f" (expected one of: {', '.join(known)})"
     elif err["type"] == "missing":
         msg = "required field is missing"
     else:
@@ -141,6 +143,26 @@ def _describe(err: dict, model: type[BaseModel], locs: dict[Key, Loc], file: str
         if "input" in err and err["type"] not in ("model_type", "dict_type") and not isinstance(err["input"], dict):
             msg += f" (got {err['input']!r})"
     return f"{where}: {field}: {msg}"
+
+
+def _data_path(loc: Key, data: Any) -> Key:
+    """The error location as a path through the user's data: drops the tags pydantic adds for
+    tagged unions (`sources.0.synthetic.num_clipz` -> `sources.0.num_clipz`)."""
+    out: list[str | int] = []
+    cur = data
+    for i, part in enumerate(loc):
+        last = i == len(loc) - 1
+        if isinstance(cur, dict) and isinstance(part, str) and part not in cur and not last:
+            continue  # a union tag, not a key the user wrote
+        out.append(part)
+        cur = (
+            cur.get(part)
+            if isinstance(cur, dict)
+            else cur[part]
+            if isinstance(cur, list) and isinstance(part, int) and part < len(cur)
+            else None
+        )
+    return tuple(out)
 
 
 def _where(loc: Key, locs: dict[Key, Loc], file: str) -> str:

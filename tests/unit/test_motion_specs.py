@@ -60,7 +60,7 @@ def test_shipped_specs_load() -> None:
 @pytest.mark.parametrize(
     ("text", "match"),
     [
-        ("sources:\n  - type: synthetic\n    num_clipz: 3\n", r"m\.yaml:3: sources\.0\..*num_clipz: unknown field"),
+        ("sources:\n  - type: synthetic\n    num_clipz: 3\n", r"m\.yaml:4: sources\.0\.num_clipz: unknown field"),
         ("sources:\n  - type: bvh\n", r"m\.yaml:3: sources\.0: .*'bvh'.*lafan1_csv"),
         ("sources:\n  - type: lafan1_csv\n    hub:\n      revision: main\n", r"m\.yaml:\d+: .*revision.*40-hex"),
         ("sources:\n  - type: lafan1_csv\n    path: /x\n    hub: {}\n", r"exactly one of `path`"),
