@@ -161,7 +161,7 @@ def _atomic_write(path: Path, data: bytes) -> Path:
     return path
 
 
-def _save(fig, path: str | Path) -> Path:
+def save_figure(fig, path: str | Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
     plt.close(fig)
@@ -190,7 +190,7 @@ def plot_velocity_tracking(command, achieved, dt_s: float, path: str | Path, tit
     axes[0].legend(loc="upper right")
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(title or "velocity command vs achieved")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_command_vs_achieved(command, achieved, path: str | Path, title: str = "") -> Path:
@@ -209,7 +209,7 @@ def plot_command_vs_achieved(command, achieved, path: str | Path, title: str = "
         ax.set_ylabel(f"achieved {_AXES[i][0]} [{_AXES[i][1]}]")
         ax.grid(alpha=0.3)
     fig.suptitle(title or "velocity command vs achieved")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_speed_progression(
@@ -236,7 +236,7 @@ def plot_speed_progression(
     ax.grid(alpha=0.3)
     ax.legend()
     ax.set_title(title or "speed progression")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_recovery_timeline(
@@ -274,7 +274,7 @@ def plot_recovery_timeline(
     ax.set_xlabel("time [s] (dotted: kicks; blue: fallen until upright; red: not upright again)")
     ax.set_ylabel("rollout")
     ax.set_title(title or "recovery timeline")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_stage_perplexity(
@@ -297,7 +297,7 @@ def plot_stage_perplexity(
     ax.legend()
     ax.grid(alpha=0.3, axis="y")
     ax.set_title(title or "per-stage perplexity")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 # --------------------------------------------------------------------------- a result's report

@@ -1,0 +1,43 @@
+"""Training curves as PNG, from a run's CSV log (reward, episode length, reward terms, throughput)."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+from hmpzoo.eval.report import plt, save_figure
+
+
+def read_log(path: Path) -> dict[str, list[float]]:
+    """Numeric columns of a training CSV log: name -> values by row (NaN where empty)."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    cols: dict[str, list[float]] = {}
+    for name in rows[0] if rows else []:
+        try:
+            cols[name] = [float(r[name]) if r[name] not in ("", None) else math.nan for r in rows]
+        except ValueError:
+            continue  # a text column (device name)
+    return cols
+
+
+def plot_training_log(log_csv: Path, png: Path, title: str = "") -> Path:
+    """Four panels against the iteration: reward per step, episode length, reward terms, env steps/s."""
+    c = read_log(log_csv)
+    it = c["iteration"]
+    fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    ax[0, 0].plot(it, c["reward"])
+    ax[0, 0].set_ylabel("mean reward / step")
+    ax[0, 1].plot(it, c.get("episode_length_s", [math.nan] * len(it)))
+    ax[0, 1].set_ylabel("episode length (s)")
+    for name in sorted(k for k in c if k.startswith("r_")):
+        ax[1, 0].plot(it, c[name], label=name[2:], lw=1)
+    ax[1, 0].set_ylabel("reward term / s of episode")
+    ax[1, 0].legend(fontsize=7, ncol=2)
+    ax[1, 1].plot(it, c["steps_per_s"])
+    ax[1, 1].set_ylabel("env steps / s")
+    for a in ax[1]:
+        a.set_xlabel("PPO iteration")
+    fig.suptitle(title or log_csv.parent.name)
+    return save_figure(fig, png)
