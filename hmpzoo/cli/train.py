@@ -7,12 +7,12 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from hmpzoo.specs.loader import load_spec
+from hmpzoo.specs.loader import load_spec, read_spec
 from hmpzoo.train.config import TrainSpec
 
 
 def train_cmd(
-    spec_file: Path = typer.Argument(..., help="a train spec (specs/train/*.yaml)"),
+    spec_file: Path = typer.Argument(..., help="a train or distill spec (specs/train/*.yaml)"),
     set_: list[str] = typer.Option([], "--set", help="override: dotted.key=value (repeatable)"),
     resume: bool = typer.Option(False, "--resume", help="continue from the run folder's training state"),
     max_minutes: float = typer.Option(None, "--max-minutes", help="stop (and save) after this much wall time"),
@@ -20,10 +20,18 @@ def train_cmd(
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Train a policy from a spec; the run folder holds the training state, a CSV log and the spec."""
-    from hmpzoo.train.ppo import train
+    kind = read_spec(spec_file, set_)[0].get("kind", "train")
+    if kind == "distill":  # phase 2: the HMP distilled from an expert
+        from hmpzoo.train.distill import distill
+        from hmpzoo.train.distill_config import DistillSpec
 
-    spec = load_spec(TrainSpec, spec_file, set_)
-    s = train(spec, resume=resume, max_minutes=max_minutes, iterations=iterations, quiet=quiet)
+        s = distill(load_spec(DistillSpec, spec_file, set_), resume=resume, max_minutes=max_minutes,
+                    iterations=iterations, quiet=quiet)  # fmt: skip
+    else:
+        from hmpzoo.train.ppo import train
+
+        spec = load_spec(TrainSpec, spec_file, set_)
+        s = train(spec, resume=resume, max_minutes=max_minutes, iterations=iterations, quiet=quiet)
     Console(stderr=True).print(
         f"[green]ok[/] {s.run_dir}: iterations {s.first_iteration} -> {s.last_iteration} "
         f"in {s.wall_s:.0f} s ({s.steps_per_s:,.0f} env steps/s)"

@@ -85,7 +85,106 @@ class ExpertCheckpoint:
         return self.model(obs["proprio"], obs["history"], obs["command"])
 
 
-CHECKPOINT_POLICIES: dict[str, type] = {"expert": ExpertCheckpoint}
+class HMPCheckpoint:
+    """The distilled model of phase 2 (`model_type: hmp`): reference encoder + HMP on the tracking task.
+
+    a = D(p, eta, sg(z_prop) + RVQ(E(p, eta, m) - z_prop)) with all M stages (`HMP.forward_train` in
+    eval mode: nothing updates), the "distilled" side of the distillation-fidelity comparison. Reads
+    proprio (N, 93), history (N, H, 93) and the tracking task's command (N, 64). `ablation`
+    ("no_residual": y_hat = 0, "no_prop": z_prop = 0) runs the paper's ablations as policies.
+
+    Its expert (for the codebook protocol) is the folder `expert/` beside the HMP folder, which
+    distillation writes (runs/NAME/hmp and runs/NAME/expert); `load_expert` reads it and adds its
+    weights to `checkpoints`.
+    """
+
+    def __init__(self, ref: str, folder: Path, device: torch.device | str, ablation: str = "none") -> None:
+        from hmpzoo.models.hmp import HMP
+
+        self.name, self.folder, self.device, self.ablation = ref, Path(folder), device, ablation
+        self.model = HMP.from_pretrained(folder, device).eval()
+        self.checkpoints = {"hmp/model.safetensors": checkpoint_hashes(folder)["model.safetensors"]}
+        expert = self.expert_folder()
+        self.dataset = "unknown motion set (no expert/ beside the HMP)"
+        if expert is not None:
+            training = read_config(expert).get("contract", {}).get("training", {})
+            self.dataset = f"{training.get('motions', 'unknown motion set')} (expert trained on; HMP distilled on)"
+
+    def expert_folder(self) -> Path | None:
+        """The `expert/` checkpoint folder beside the HMP folder, or None."""
+        d = self.folder.parent / "expert"
+        return d if (d / "config.json").is_file() and (d / "model.safetensors").is_file() else None
+
+    def load_expert(self) -> ExpertPolicy:
+        """The expert this HMP was distilled from; UserError when the HMP folder has no `expert/` beside it."""
+        d = self.expert_folder()
+        if d is None:
+            raise UserError(f"{self.name}: no expert beside the HMP ({self.folder.parent / 'expert'}); the codebook "
+                            "protocol needs the run folder distillation writes (NAME/hmp + NAME/expert)")  # fmt: skip
+        self.checkpoints["expert/model.safetensors"] = checkpoint_hashes(d)["model.safetensors"]
+        return ExpertPolicy.from_pretrained(d, self.device)
+
+    def reset(self, env_ids: Tensor) -> None:
+        pass
+
+    def act(self, obs: TensorDict) -> Tensor:
+        m = obs["command"]
+        if m.shape[-1] != self.model.spec.motion_dim:
+            raise UserError(f"{self.name}: reference encoder + HMP needs the tracking task's motion command "
+                            f"(N, {self.model.spec.motion_dim}), got {tuple(m.shape)}")  # fmt: skip
+        return self.model.forward_train(obs["proprio"], obs["history"], m, ablation=self.ablation).action
+
+
+class CodePolicyCheckpoint:
+    """A deployed code policy (`model_type: code_policy`, phase 3) acting through its frozen HMP.
+
+    indices = argmax F(p, eta, c) (N, M) with eta from the HMP's history encoder, then the joint action
+    a = `HMPAction.decode` (N, 29) of the HMP copy in the policy folder's `hmp/` (sha256-checked on load).
+    Reads proprio (N, 93), history (N, H, 93) and the task command (N, 3) of velocity, speed progression,
+    navigation or recovery.
+    """
+
+    def __init__(self, ref: str, folder: Path, device: torch.device | str) -> None:
+        from hmpzoo.models.code_policy import HMP_SUBFOLDER, load_with_hmp
+
+        self.name = ref
+        self.model, self.action = load_with_hmp(folder, device)
+        self.checkpoints = {
+            "policy/model.safetensors": checkpoint_hashes(folder)["model.safetensors"],
+            f"policy/{HMP_SUBFOLDER}/model.safetensors": checkpoint_hashes(Path(folder) / HMP_SUBFOLDER)[
+                "model.safetensors"
+            ],
+        }
+        training = self.model.contract.get("training", {})
+        self.dataset = (f"{training.get('task', 'unknown')} task (trained on), HMP "
+                        f"{self.model.hmp_meta.get('source', 'unknown')}")  # fmt: skip
+
+    def reset(self, env_ids: Tensor) -> None:
+        pass
+
+    def act(self, obs: TensorDict) -> Tensor:
+        c, want = obs["command"], self.model.dims["command"]
+        if c.shape[-1] != want:
+            raise UserError(f"{self.name}: the code policy reads a task command (N, {want}), got {tuple(c.shape)}")
+        p, hist = obs["proprio"], obs["history"]
+        eta = self.action.hmp.encode_history(hist)
+        return self.action.decode(self.model.indices(p, eta, c), p, hist, eta=eta)
+
+
+class JointPolicyCheckpoint(ExpertCheckpoint):
+    """The deployed joint-space baseline (`model_type: joint_policy`): a = MLP(p, H(history), c) (N, 29)."""
+
+    def __init__(self, ref: str, folder: Path, device: torch.device | str) -> None:
+        from hmpzoo.models.joint_policy import JointPolicy
+
+        self.name = ref
+        self.model = JointPolicy.from_pretrained(folder, device)
+        self.checkpoints = {"policy/model.safetensors": checkpoint_hashes(folder)["model.safetensors"]}
+        self.dataset = f"{self.model.contract.get('training', {}).get('task', 'unknown')} task (trained on)"
+
+
+CHECKPOINT_POLICIES: dict[str, type] = {"expert": ExpertCheckpoint, "hmp": HMPCheckpoint}
+CHECKPOINT_POLICIES.update({"code_policy": CodePolicyCheckpoint, "joint_policy": JointPolicyCheckpoint})
 
 
 def load_policy(ref: str, device: torch.device | str = "cpu") -> Policy:

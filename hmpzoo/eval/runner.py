@@ -15,7 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from hmpzoo.cli.errors import UserError
-from hmpzoo.eval import navigation, recovery, speed_progression, tracking_fidelity, velocity_tracking
+from hmpzoo.eval import codebook, navigation, recovery, speed_progression, tracking_fidelity, velocity_tracking
 from hmpzoo.eval.policies import Policy, load_policy
 from hmpzoo.eval.protocol import ProtocolSpec
 from hmpzoo.eval.report import write_report
@@ -31,6 +31,7 @@ ROLLOUTS: dict[str, Rollout] = {
     "navigation": navigation.run,
     "recovery": recovery.run,
     "tracking_fidelity": tracking_fidelity.run,
+    "codebook": codebook.run,
 }
 
 

@@ -11,6 +11,7 @@ from hmpzoo.specs.base import Spec
 from hmpzoo.specs.loader import SpecError, read_spec, validate
 from hmpzoo.specs.run import RunSpec
 from hmpzoo.train.config import TrainSpec
+from hmpzoo.train.distill_config import DistillSpec
 
 SPEC_KINDS: dict[str, type[Spec]] = {
     "run": RunSpec,
@@ -18,6 +19,7 @@ SPEC_KINDS: dict[str, type[Spec]] = {
     "motion_set": MotionSetSpec,
     "train": TrainSpec,
     "eval": EvalSpec,
+    "distill": DistillSpec,
 }
 
 

@@ -1,16 +1,34 @@
-"""Training specs: PPO settings and the `train` spec kind."""
+"""Training specs: PPO settings and the `train` spec kind.
+
+A train spec pairs a task with a policy:
+
+- `task:` one of the task specs, chosen by its `name:` (tracking | velocity | navigation | recovery; the keys
+  of `specs/tasks/*.yaml`, `kind: task` may be left out);
+- `policy:` chosen by its `type:` —
+  `expert` (the default when `type` is absent: the motion-imitation expert, tracking only),
+  `code` (a code-selection policy over a frozen HMP named by `hmp:`, phase-3 tasks), or
+  `joint` (the Gaussian joint-space baseline, phase-3 tasks).
+
+A phase-3 spec may leave `policy:` out: it is then a base that other specs extend (`specs/train/velocity_base.yaml`
+holds what the velocity, navigation and recovery runs share); `hmpzoo train` refuses to train it.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, PositiveInt
+from pydantic import Discriminator, Field, PositiveInt, Tag, model_validator
 
+from hmpzoo.models.code_policy import CodePolicySpec
 from hmpzoo.models.expert import ExpertSpec
+from hmpzoo.models.joint_policy import JointPolicySpec
 from hmpzoo.specs.base import Spec
 from hmpzoo.specs.run import RunSpec
+from hmpzoo.tasks.navigation import NavigationTaskSpec
+from hmpzoo.tasks.recovery import RecoveryTaskSpec
 from hmpzoo.tasks.tracking import TrackingTaskSpec
+from hmpzoo.tasks.velocity import VelocityTaskSpec
 
 
 class PPOSpec(Spec):
@@ -31,13 +49,50 @@ class PPOSpec(Spec):
     desired_kl: float = 0.01
 
 
+class ExpertPolicySpec(ExpertSpec):
+    """The motion-imitation expert (phase 1); `type: expert` may be left out."""
+
+    type: Literal["expert"] = "expert"
+
+    def expert_spec(self) -> ExpertSpec:
+        return ExpertSpec.model_validate(self.model_dump(exclude={"type"}))
+
+
+def _policy_type(v: Any) -> str:
+    return v.get("type", "expert") if isinstance(v, dict) else getattr(v, "type", "expert")
+
+
+PolicySpec = Annotated[
+    Annotated[ExpertPolicySpec, Tag("expert")] | Annotated[CodePolicySpec, Tag("code")]
+    | Annotated[JointPolicySpec, Tag("joint")],
+    Discriminator(_policy_type),
+]  # fmt: skip
+TaskSpec = Annotated[
+    TrackingTaskSpec | VelocityTaskSpec | NavigationTaskSpec | RecoveryTaskSpec, Field(discriminator="name")
+]
+PHASE3_TASKS = ("velocity", "navigation", "recovery")
+
+
 class TrainSpec(RunSpec):
-    """A PPO training run of the motion-imitation expert."""
+    """A PPO training run: the expert on tracking, or a code / joint-space policy on a phase-3 task."""
 
     kind: Literal["train"] = "train"
-    task: TrackingTaskSpec
-    policy: ExpertSpec = ExpertSpec()
+    task: TaskSpec
+    policy: PolicySpec = ExpertPolicySpec()
     algorithm: PPOSpec = PPOSpec()
-    iterations: PositiveInt = Field(30_000, description="total PPO iterations (the paper: 30,000)")
+    iterations: PositiveInt = Field(30_000, description="total PPO iterations (the paper: 30,000 for the expert)")
     save_interval: PositiveInt = Field(100, description="iterations between saves of the training state")
     out_dir: Path = Field(Path("runs"), description="runs are written to out_dir/name")
+
+    @model_validator(mode="after")
+    def _task_fits_policy(self) -> TrainSpec:
+        if self.task.name == "tracking" and self.policy.type != "expert":
+            raise ValueError(f"policy: a tracking task trains the expert (type: expert), not type: {self.policy.type}")
+        if self.task.name != "tracking" and self.policy.type == "expert" and "policy" in self.model_fields_set:
+            raise ValueError(f"policy: a {self.task.name} task is trained with type: code or type: joint, not expert")
+        return self
+
+    @property
+    def is_base(self) -> bool:
+        """A phase-3 spec without a `policy:` section: a base for other specs to extend, not trainable itself."""
+        return self.task.name != "tracking" and self.policy.type == "expert"

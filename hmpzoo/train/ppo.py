@@ -1,9 +1,14 @@
-"""PPO training of the motion-imitation expert with rsl-rl-lib, resumable, in wall-clock chunks.
+"""PPO training with rsl-rl-lib, resumable, in wall-clock chunks: the expert (phase 1) and task policies (phase 3).
 
-The loop reads top to bottom: collect `num_steps_per_env` steps, compute returns, update,
-log one CSV row, save the training state every `save_interval` iterations and at the end.
-`--resume` continues from the run folder's training state; `max_minutes` ends the chunk
-cleanly (with a save) so a GPU lease of a few minutes can train in pieces.
+What is trained is the spec's `policy`: the motion-imitation expert on tracking, a code policy
+(`hmpzoo.models.code_policy`, actions = HMP code indices through `hmpzoo.envs.hmp_action.HMPAction`) or the
+joint-space baseline (`hmpzoo.models.joint_policy`) on velocity, navigation or recovery.
+
+The loop reads top to bottom: set the task's curriculum (`task.set_curriculum(iteration)` when the task has
+one), collect `num_steps_per_env` steps, compute returns, update, log one CSV row, save the training state and
+the inference policy every `save_interval` iterations and at the end. `--resume` continues from the run
+folder's training state; `max_minutes` ends the chunk cleanly (with a save) so a GPU lease of a few minutes
+can train in pieces. A code policy's run records the sha256 of its HMP and refuses to resume on another.
 """
 
 from __future__ import annotations
@@ -19,19 +24,42 @@ from pathlib import Path
 import torch
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rsl_rl.algorithms import PPO
+from tensordict import TensorDict
 
 from hmpzoo.envs.build import build_env
 from hmpzoo.envs.env import LocomotionEnv
+from hmpzoo.envs.hmp_action import HMPAction
+from hmpzoo.models.code_policy import CodePolicy, actor_config
 from hmpzoo.models.expert import ExpertPolicy, deployment_contract
+from hmpzoo.models.joint_policy import JointPolicy
 from hmpzoo.train.config import TrainSpec
 from hmpzoo.train.state import has_training_state, load_training_state, save_training_state
 
 LOG_FILE, POLICY_DIR = "train_log.csv", "policy"
 
 
-def rsl_rl_config(spec: TrainSpec) -> dict:
-    """The rsl-rl-lib 5.5 runner configuration for the expert (actor: ExpertActor, critic: MLP)."""
+def rsl_rl_config(spec: TrainSpec, env: LocomotionEnv | None = None) -> dict:
+    """The rsl-rl-lib 5.5 runner configuration (actor: ExpertActor or CodeActor, critic: MLP on `critic`).
+
+    A code policy needs the env (its HMPAction names the HMP folder, the active depth and K).
+    """
     a, p = spec.algorithm, spec.policy
+    if p.type == "code":
+        if env is None or not isinstance(env.action, HMPAction):
+            raise ValueError("a code policy's configuration needs the env built with its HMPAction")
+        act = env.action
+        actor = actor_config(p, act.folder, act.active_depth, act.num_codes)
+        critic_dims = p.critic_dims
+    else:
+        es = p.expert_spec()
+        actor = {
+            "class_name": "hmpzoo.models.expert:ExpertActor",
+            "spec": es.model_dump(mode="json"),
+            "activation": "elu",
+            "obs_normalization": True,
+            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": es.init_std, "std_type": "scalar"},
+        }
+        critic_dims = es.critic_dims
     return {
         "num_steps_per_env": a.num_steps_per_env,
         "obs_groups": {"actor": ["proprio", "history", "command"], "critic": ["critic"]},
@@ -40,16 +68,10 @@ def rsl_rl_config(spec: TrainSpec) -> dict:
             "class_name": "PPO",
             **a.model_dump(exclude={"num_steps_per_env"}),
         },
-        "actor": {
-            "class_name": "hmpzoo.models.expert:ExpertActor",
-            "spec": p.model_dump(mode="json"),
-            "activation": "elu",
-            "obs_normalization": True,
-            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": p.init_std, "std_type": "scalar"},
-        },
+        "actor": actor,
         "critic": {
             "class_name": "MLPModel",
-            "hidden_dims": list(p.critic_dims),
+            "hidden_dims": list(critic_dims),
             "activation": "elu",
             "obs_normalization": True,
         },
@@ -71,29 +93,83 @@ def device_name(device: torch.device) -> str:
     return f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
 
 
+@dataclass
+class Iteration:
+    """What one PPO iteration returns: the next observation and its statistics (rewards are env means)."""
+
+    obs: TensorDict
+    last_reward: float  # at the rollout's last step
+    rollout_reward: float  # over all its steps
+    episode_logs: list[dict]
+    losses: dict[str, float]
+    collect_s: float
+    learn_s: float
+
+
+def build(spec: TrainSpec) -> tuple[LocomotionEnv, PPO, dict]:
+    """The env, rsl-rl's PPO (actor, critic, rollout storage, optimizer) and its configuration for a spec."""
+    env = build_env(spec)
+    cfg = rsl_rl_config(spec, env)
+    with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both models in full
+        alg = PPO.construct_algorithm(env.get_observations(), env, cfg, str(env.device))
+    return env, alg, cfg
+
+
+def ppo_iteration(alg: PPO, env: LocomotionEnv, obs: TensorDict, num_steps: int) -> Iteration:
+    """Collect `num_steps` steps of every env, compute returns, update; timings synchronise the device."""
+    tc = _now(env.device)
+    episode_logs: list[dict] = []
+    reward_sum = torch.zeros((), device=env.device)
+    with torch.inference_mode():
+        for _ in range(num_steps):
+            actions = alg.act(obs)
+            obs, rewards, dones, extras = env.step(actions)
+            alg.process_env_step(obs, rewards, dones, extras)
+            if extras["log"]:
+                episode_logs.append(extras["log"])
+            reward_sum += rewards.mean()
+            last_reward = rewards.mean()
+        alg.compute_returns(obs)
+    tl = _now(env.device)
+    losses = alg.update()
+    tu = _now(env.device)
+    return Iteration(obs, float(last_reward), float(reward_sum) / num_steps, episode_logs, losses, tl - tc, tu - tl)
+
+
+def _now(device: torch.device | str) -> float:
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize(device)
+    return time.monotonic()
+
+
 def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = None,
           iterations: int | None = None, quiet: bool = False) -> ChunkSummary:  # fmt: skip
     """Train (or continue) the run `spec.out_dir / spec.name`; stop at spec.iterations or the time budget."""
+    from hmpzoo.cli.errors import UserError
+
+    if spec.is_base:
+        raise UserError(f"{spec.name}: a {spec.task.name} spec without `policy:` is a base to extend, not a run "
+                        "(add policy: {type: code, hmp: ...} or {type: joint})")  # fmt: skip
     run_dir = spec.out_dir / spec.name
+    if not resume and has_training_state(run_dir):
+        raise UserError(f"{run_dir} already holds a training state: pass --resume, or another name")
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(spec.seed)
-    env = build_env(spec)
-    cfg = rsl_rl_config(spec)
-    with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both models in full
-        alg = PPO.construct_algorithm(env.get_observations(), env, cfg, str(env.device))
+    env, alg, cfg = build(spec)
     start_it = 0
     if resume and has_training_state(run_dir):
         meta = load_training_state(run_dir, {"actor": alg.actor, "critic": alg.critic}, alg.optimizer)
+        hmp_sha = _hmp_sha256(env)
+        if meta.get("hmp_sha256") != hmp_sha:
+            raise UserError(f"{run_dir} was trained with HMP {str(meta.get('hmp_sha256'))[:12]}, not "
+                            f"{str(hmp_sha)[:12]} ({spec.policy.type} policy): resume with the same HMP")  # fmt: skip
         start_it, alg.learning_rate = meta["iteration"], meta["learning_rate"]
-    elif not resume and has_training_state(run_dir):
-        from hmpzoo.cli.errors import UserError
-
-        raise UserError(f"{run_dir} already holds a training state: pass --resume, or another name")
     (run_dir / "spec.json").write_text(spec.model_dump_json(indent=2))
 
     end_it = min(spec.iterations, start_it + iterations) if iterations else spec.iterations
     deadline = time.monotonic() + 60 * max_minutes if max_minutes else None
     steps = cfg["num_steps_per_env"] * env.num_envs
+    set_curriculum = getattr(env.task, "set_curriculum", None)
     t0, it, total_steps = time.monotonic(), start_it, 0
     log = _CsvLog(run_dir / LOG_FILE)
     obs = env.get_observations()
@@ -101,23 +177,13 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     with _progress(quiet) as progress:
         task = progress.add_task("train", total=end_it, completed=start_it, info="")
         while it < end_it and (deadline is None or time.monotonic() < deadline):
-            tc = time.monotonic()
-            episode_logs: list[dict] = []
-            with torch.inference_mode():
-                for _ in range(cfg["num_steps_per_env"]):
-                    actions = alg.act(obs)
-                    obs, rewards, dones, extras = env.step(actions)
-                    alg.process_env_step(obs, rewards, dones, extras)
-                    if extras["log"]:
-                        episode_logs.append(extras["log"])
-                    mean_reward = rewards.mean()
-                alg.compute_returns(obs)
-            tl = time.monotonic()
-            losses = alg.update()
-            tu = time.monotonic()
+            if set_curriculum is not None:
+                set_curriculum(it)
+            r = ppo_iteration(alg, env, obs, cfg["num_steps_per_env"])
+            obs = r.obs
             it += 1
             total_steps += steps
-            row = _row(it, tl - tc, tu - tl, steps, mean_reward, episode_logs, losses, alg, env)
+            row = _row(it, r, steps, alg, env)
             log.write(row)
             info = f"reward/step {row['reward']:.4f}  episode {row['episode_length_s']:.1f} s"
             progress.update(task, completed=it, info=f"{info}  {row['steps_per_s']:,.0f} steps/s")
@@ -130,39 +196,81 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     return ChunkSummary(run_dir, start_it, it, wall, total_steps / max(wall, 1e-9))
 
 
+def _hmp_sha256(env: LocomotionEnv) -> str | None:
+    """sha256 of the HMP weights a code policy's env steps through (None for joint-space actions)."""
+    if not isinstance(env.action, HMPAction) or env.action.folder is None:
+        return None
+    from hmpzoo.zoo.refs import checkpoint_hashes
+
+    return checkpoint_hashes(env.action.folder)["model.safetensors"]
+
+
 def _save(run_dir: Path, alg: PPO, it: int, env: LocomotionEnv, spec: TrainSpec) -> None:
-    """The training state, and the inference policy (run_dir/policy: config.json + model.safetensors)."""
+    """The training state, and the inference policy (run_dir/policy: config.json + model.safetensors).
+
+    Expert: `ExpertPolicy`; joint baseline: `JointPolicy`; code policy: `CodePolicy` with a copy of its HMP in
+    `policy/hmp/` (see `hmpzoo.models.code_policy`).
+    """
     meta = {"iteration": it, "learning_rate": alg.learning_rate, "num_envs": env.num_envs,
             "device": device_name(torch.device(env.device))}  # fmt: skip
+    if (sha := _hmp_sha256(env)) is not None:
+        meta["hmp_sha256"] = sha
     save_training_state(run_dir, {"actor": alg.actor, "critic": alg.critic}, alg.optimizer, meta)
+    p, actor = spec.policy, alg.get_policy()
     contract = deployment_contract(env.sim.robot.hash, env.dt)
-    contract["training"] = {"spec": spec.name, "motions": str(spec.task.motions), "iteration": it, **meta}
-    ExpertPolicy.from_actor(alg.get_policy(), spec.policy, contract).save_pretrained(run_dir / POLICY_DIR)
+    training = {"spec": spec.name, "task": spec.task.name, "policy": p.type, **meta}
+    if getattr(spec.task, "motions", None) is not None:
+        training["motions"] = str(spec.task.motions)
+    contract["training"] = training
+    if p.type == "expert":
+        ExpertPolicy.from_actor(actor, p.expert_spec(), contract).save_pretrained(run_dir / POLICY_DIR)
+        return
+    contract["command"] = _COMMANDS[spec.task.name]
+    if p.type == "joint":
+        JointPolicy.from_actor(actor, p.expert_spec(), contract).save_pretrained(run_dir / POLICY_DIR)
+        return
+    act = env.action
+    contract["action"] = ("code indices k (M) -> a = HMP(p, eta, k) (29, the HMP in hmp/) -> "
+                          "joint target = nominal_joint_pos + action_scale * a")  # fmt: skip
+    hmp_meta = {"source": p.hmp, "estimator": act.hmp.spec.rvq.estimator}
+    CodePolicy.from_actor(actor, hmp_meta, contract).save_pretrained(run_dir / POLICY_DIR, act.folder)
 
 
-def _row(it, collect_s, learn_s, steps, mean_reward, episode_logs, losses, alg, env) -> dict:
+_COMMANDS = {
+    "velocity": "c_t (3) = [vx*, vy*, wz*], base frame, m/s and rad/s",
+    "recovery": "c_t (3) = [vx*, vy*, wz*], base frame, m/s and rad/s",
+    "navigation": "c_t (3) = [goal x, goal y, distance], heading frame, m",
+}
+
+
+def _row(it: int, r: Iteration, steps: int, alg: PPO, env: LocomotionEnv) -> dict:
+    """One CSV row. reward: mean over envs at the rollout's last step; rollout_reward: mean over all its steps."""
     row = {
         "iteration": it,
-        "collect_s": round(collect_s, 4),
-        "learn_s": round(learn_s, 4),
-        "steps_per_s": round(steps / (collect_s + learn_s), 1),
-        "reward": float(mean_reward),
+        "collect_s": round(r.collect_s, 4),
+        "learn_s": round(r.learn_s, 4),
+        "steps_per_s": round(steps / (r.collect_s + r.learn_s), 1),
+        "reward": r.last_reward,
+        "rollout_reward": r.rollout_reward,
         "learning_rate": alg.learning_rate,
+        # Gaussian: mean action std; multi-categorical: mean perplexity of the stages (effective codes in 1..K)
         "action_std": float(alg.get_policy().output_std.detach().mean()),
+        "curriculum_level": float(getattr(env.task, "level", float("nan"))),
         "device": device_name(torch.device(env.device)),
     }
-    keys = sorted({k for d in episode_logs for k in d})
+    keys = sorted({k for d in r.episode_logs for k in d})
     for k in keys:
-        vals = [float(d[k]) for d in episode_logs if k in d]
+        vals = [float(d[k]) for d in r.episode_logs if k in d]
         row[k.replace("Episode_Reward/", "r_").replace("Episode/", "")] = sum(vals) / len(vals)
     row.setdefault("length_s", float("nan"))
     row["episode_length_s"] = row.pop("length_s")
-    row.update({f"loss_{k}": float(v) for k, v in losses.items()})
+    row.update({f"loss_{k}": float(v) for k, v in r.losses.items()})
     return row
 
 
 class _CsvLog:
-    """Append rows to a CSV; the columns are fixed by the header of the file (or the first row)."""
+    """Append rows to a CSV. A row with new columns (episode terms appear once episodes end) rewrites the
+    file with the wider header, earlier rows left blank there; a resumed run keeps the file's columns."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -172,10 +280,20 @@ class _CsvLog:
                 self.fields = next(csv.reader(f), None)
 
     def write(self, row: dict) -> None:
+        if self.fields is not None and not set(row) <= set(self.fields):
+            with open(self.path, newline="") as f:
+                rows = list(csv.DictReader(f))
+            self.fields = self.fields + [k for k in row if k not in self.fields]
+            tmp = self.path.with_name(f".{self.path.name}.tmp")
+            with open(tmp, "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=self.fields, restval="")
+                w.writeheader()
+                w.writerows(rows)
+            tmp.replace(self.path)
         new = self.fields is None
         self.fields = self.fields or list(row)
         with open(self.path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=self.fields, extrasaction="ignore", restval="")
+            w = csv.DictWriter(f, fieldnames=self.fields, restval="")
             if new:
                 w.writeheader()
             w.writerow(row)

@@ -1,0 +1,61 @@
+"""The joint-space baseline of phase 3: a Gaussian PPO policy acting on joint targets directly (no HMP).
+
+    eta = H(p̄_{t-H} .. p̄_{t-1})     its own history encoder, trained with the policy (no prior)
+    a   = MLP([p̄, eta, c̄])  (N, 29)  mean of rsl-rl's Gaussian (a learned scalar std per joint)
+    target = q_nom + action_scale * a
+
+The same network as the expert's actor (``hmpzoo.models.expert.ExpertActor``) with the task command c
+(velocity or goal, (N, 3)) in place of the motion command m; trained on the task's reward from scratch.
+This is the comparison people ask for first: the usual way to learn the task, at the same settings.
+
+Export: ``JointPolicy`` (``model_type: joint_policy``) = ``ExpertPolicy``'s format and forward
+(p (N, 93), history (N, H, 93), c (N, C) -> a (N, 29)) under its own model type.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, PositiveInt
+
+from hmpzoo.models.expert import ExpertPolicy, ExpertSpec
+from hmpzoo.models.history import HistoryEncoderSpec
+from hmpzoo.specs.base import Spec
+
+MODEL_TYPE, FORMAT_VERSION = "joint_policy", 1
+
+
+class JointPolicySpec(Spec):
+    """The Gaussian joint-space baseline: MLP over (p, eta, c), eta from its own trained history encoder."""
+
+    type: Literal["joint"] = "joint"
+    history: HistoryEncoderSpec = HistoryEncoderSpec()
+    hidden_dims: tuple[PositiveInt, ...] = Field((512, 256, 128), min_length=1)
+    critic_dims: tuple[PositiveInt, ...] = (512, 256, 128)
+    init_std: float = Field(1.0, gt=0)
+
+    def expert_spec(self) -> ExpertSpec:
+        """The same sizes as an ``ExpertSpec`` (the network is the expert actor's: hidden = encoder + latent)."""
+        return ExpertSpec(history=self.history, encoder_dims=self.hidden_dims[:-1], latent_dim=self.hidden_dims[-1],
+                          decoder_dims=(), critic_dims=self.critic_dims, init_std=self.init_std)  # fmt: skip
+
+
+class JointPolicy(ExpertPolicy):
+    """The deployed joint-space baseline: a = MLP([p̄, H(p̄_hist), c̄]), mean action. Shapes as ``ExpertPolicy``."""
+
+    def config(self) -> dict:
+        return {**super().config(), "model_type": MODEL_TYPE, "format_version": FORMAT_VERSION}
+
+    @classmethod
+    def from_config(cls, config: dict) -> JointPolicy:
+        from hmpzoo.zoo.checkpoint import CheckpointError
+
+        if config.get("model_type") != MODEL_TYPE or config.get("format_version") != FORMAT_VERSION:
+            raise CheckpointError(
+                f"not an hmpzoo joint policy v{FORMAT_VERSION} (model_type {config.get('model_type')!r}, "
+                f"format_version {config.get('format_version')!r})"
+            )
+        d = config["dims"]
+        policy = cls(ExpertSpec.model_validate(config["spec"]), d["obs"], d["command"], d["action"])
+        policy.contract = config.get("contract", {})
+        return policy

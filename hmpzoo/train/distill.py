@@ -1,0 +1,287 @@
+"""Phase 2: distil the frozen motion-imitation expert into an HMP student (paper Sec. III-B), resumable.
+
+Each iteration reads top to bottom:
+
+1. collect: the frozen expert acts in the tracking env for `rollout_steps` steps (no gradient);
+   the env is stepped with the EXPERT's action (on-policy for the expert, as in the paper) and
+   the rollout stores p (T, N, 93), history (T, N, H, 93), m (T, N, 64), a_exp (T, N, 29) and
+   done (T, N) (true where the episode ended at that step);
+2. losses: for `epochs` passes, the envs are split into `minibatches` (whole T-step sequences, so
+   that the temporal term sees consecutive steps), the student runs `HMP.forward_train` on the
+   T * n samples flattened time-major, and `distill_loss_from_output` gives
+   L = la La + lm(it) Lm + lr mu_t Lr + lq Lq (mu_t = 0 across an episode boundary);
+3. step: Adam on the student's parameters (codebooks are EMA buffers, updated by the forward);
+4. log: one CSV row (`distill_log.csv`: losses, lambda_m, |y|, |y_hat|, |y - y_hat|, per-stage
+   batch perplexity and code usage), a rich progress line, and every `save_interval` iterations
+   (and at the end or when `max_minutes` runs out) the training state (student + optimizer,
+   `hmpzoo.train.state`, atomic) and the inference checkpoint `run_dir/hmp` (`HMP.save_pretrained`).
+
+The run folder also holds `expert/`, a byte copy of the expert checkpoint distilled from (the
+codebook protocol finds it there: `hmpzoo.eval.policies.HMPCheckpoint`), `spec.json` and
+`summary.json` (losses averaged over the last `converged_window` iterations: the paper's
+"converged training losses").
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from hmpzoo.cli.errors import UserError
+from hmpzoo.envs.env import LocomotionEnv
+from hmpzoo.models.expert import ExpertPolicy
+from hmpzoo.models.hmp import HMP
+from hmpzoo.motion.library import MotionLibrary
+from hmpzoo.sim import make_sim
+from hmpzoo.tasks.tracking import TrackingTask
+from hmpzoo.train.distill_config import DistillSpec
+from hmpzoo.train.distill_loss import distill_loss_from_output, magnitude_weight
+from hmpzoo.train.ppo import ChunkSummary, _CsvLog, _progress, device_name
+from hmpzoo.train.state import has_training_state, load_training_state, save_training_state
+from hmpzoo.zoo.checkpoint import CONFIG_NAME, WEIGHTS_NAME
+from hmpzoo.zoo.refs import checkpoint_hashes, resolve
+
+LOG_FILE, HMP_DIR, EXPERT_DIR, SUMMARY_FILE = "distill_log.csv", "hmp", "expert", "summary.json"
+
+
+@dataclass
+class Rollout:
+    """T consecutive steps of N envs under the expert, time-major."""
+
+    p: Tensor  # (T, N, 93) noisy proprioception p_t
+    hist: Tensor  # (T, N, H, 93) p_{t-H..t-1}, oldest first
+    m: Tensor  # (T, N, 64) motion command m_t
+    a_exp: Tensor  # (T, N, 29) expert action
+    done: Tensor  # (T, N) bool: the episode ended at this step (the next sample starts a new one)
+
+
+# ----------------------------------------------------------------------------- setup
+
+
+def build_env(spec: DistillSpec) -> LocomotionEnv:
+    """The tracking env of the spec (robot, backend, motions, randomization, noise), history of the HMP's length."""
+    sim = make_sim(spec.robot, spec.sim)
+    library = MotionLibrary.from_spec(spec.task.motions, sim.robot, device=sim.device, sampling=spec.task.sampling)
+    return LocomotionEnv(sim, TrackingTask(spec.task, library), spec.randomization, spec.noise, seed=spec.seed,
+                         history_length=spec.hmp.history.length)  # fmt: skip
+
+
+def load_expert(spec: DistillSpec, folder: Path, device: torch.device | str) -> tuple[ExpertPolicy, dict[str, str]]:
+    """The frozen expert from its resolved folder (no grad, eval mode) and {file: sha256}; checks it fits the HMP."""
+    expert = ExpertPolicy.from_pretrained(folder, device).requires_grad_(False).eval()
+    h = spec.hmp
+    want = {"obs": h.obs_dim, "command": h.motion_dim, "action": h.action_dim, "history": h.history.length}
+    have = {"obs": expert.obs_dim, "command": expert.command_dim, "action": expert.action_dim,
+            "history": expert.spec.history.length}  # fmt: skip
+    if want != have:
+        bad = ", ".join(f"{k} {have[k]} (hmp: {want[k]})" for k in want if want[k] != have[k])
+        raise UserError(f"expert {spec.expert} does not fit the HMP spec: {bad}")
+    return expert, checkpoint_hashes(folder)
+
+
+def _copy_expert(src: Path, dst: Path, hashes: dict[str, str]) -> None:
+    """Byte copy of the expert's two checkpoint files into dst (atomic per file); skipped if already equal."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in (CONFIG_NAME, WEIGHTS_NAME):
+        if (dst / name).is_file() and checkpoint_hashes(dst).get(name) == hashes[name]:
+            continue
+        tmp = dst / f".{name}.tmp"
+        shutil.copyfile(src / name, tmp)
+        os.replace(tmp, dst / name)
+
+
+# ----------------------------------------------------------------------------- collect, learn
+
+
+@torch.no_grad()
+def collect(env: LocomotionEnv, expert: ExpertPolicy, steps: int) -> tuple[Rollout, list[dict]]:
+    """Roll the expert out for `steps` steps from the env's current state; (rollout, episode logs).
+
+    No gradient (and not inference mode: the stored tensors feed the student's autograd graph).
+    """
+    obs = env.get_observations()
+    T, N = steps, env.num_envs
+    p, hist, m = obs["proprio"], obs["history"], obs["command"]
+    buf = Rollout(
+        p=p.new_empty(T, *p.shape),
+        hist=hist.new_empty(T, *hist.shape),
+        m=m.new_empty(T, *m.shape),
+        a_exp=p.new_empty(T, N, env.num_actions),
+        done=torch.zeros(T, N, dtype=torch.bool, device=p.device),
+    )
+    logs = []
+    for t in range(T):
+        buf.p[t].copy_(obs["proprio"])
+        buf.hist[t].copy_(obs["history"])
+        buf.m[t].copy_(obs["command"])
+        a = expert(obs["proprio"], obs["history"], obs["command"])
+        buf.a_exp[t].copy_(a)
+        obs, _, done, extras = env.step(a)
+        buf.done[t].copy_(done)
+        if extras["log"]:
+            logs.append(extras["log"])
+    return buf, logs
+
+
+def learn(hmp: HMP, opt: torch.optim.Optimizer, batch: Rollout, iteration: int, spec: DistillSpec) -> dict[str, float]:
+    """`epochs` x `minibatches` student updates on one rollout; means of the logged quantities.
+
+    Minibatches split the N envs and keep all T steps of each. Per-stage perplexity and usage are
+    those of each update's batch (T * n samples), averaged over the updates in which the stage was
+    active (quantizer dropout); NaN for a stage active in none.
+    """
+    T, N = batch.done.shape
+    M = spec.hmp.rvq.stages
+    rec: dict[str, list[Tensor]] = {}
+    ppl, use = [], []
+    for _ in range(spec.epochs):
+        for idx in torch.randperm(N, device=batch.p.device).tensor_split(spec.minibatches):
+            n = idx.numel()
+            if n == 0:
+                continue
+
+            def flat(x: Tensor, idx=idx, n=n) -> Tensor:
+                return x[:, idx].reshape(T * n, *x.shape[2:])
+
+            out = hmp.forward_train(flat(batch.p), flat(batch.hist), flat(batch.m))
+            losses = distill_loss_from_output(out, batch.a_exp[:, idx], batch.done[:, idx], iteration=iteration,
+                                              spec=spec.loss)  # fmt: skip
+            opt.zero_grad(set_to_none=True)
+            losses.total.backward()
+            if spec.max_grad_norm is not None:
+                torch.nn.utils.clip_grad_norm_(hmp.parameters(), spec.max_grad_norm)
+            opt.step()
+            q = out.rvq
+            for k, v in (("loss_total", losses.total), ("loss_action", losses.action),
+                         ("loss_magnitude", losses.magnitude), ("loss_temporal", losses.temporal),
+                         ("loss_commit", losses.commit), ("y_norm", q.residual_norms[0]),
+                         ("yhat_norm", out.yhat.detach().norm(dim=-1).mean()),
+                         ("quant_error", q.residual_norms[q.depth]),
+                         ("depth", q.residual_norms.new_tensor(float(q.depth))),
+                         ("revived", q.revived.sum().float())):  # fmt: skip
+                rec.setdefault(k, []).append(v.detach().float().reshape(()))
+            ppl.append(q.perplexity.detach())
+            use.append(q.usage.detach())
+    means = torch.stack([torch.stack(v).mean() for v in rec.values()]).tolist()  # one device sync
+    stats = dict(zip(rec, means, strict=True))
+    stats["revived"] = stats["revived"] * len(rec["revived"])  # a sum, not a mean
+    ppl_s, use_s = torch.stack(ppl).nanmean(0).cpu(), torch.stack(use).nanmean(0).cpu()
+    stats["lambda_m"] = magnitude_weight(iteration, spec.loss)
+    stats["perplexity_mean"] = float(ppl_s.nanmean())
+    stats["usage_mean"] = float(use_s.nanmean())
+    for i in range(M):
+        stats[f"perplexity_{i + 1}"] = float(ppl_s[i])
+    for i in range(M):
+        stats[f"usage_{i + 1}"] = float(use_s[i])
+    return stats
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | None = None,
+            iterations: int | None = None, quiet: bool = False) -> ChunkSummary:  # fmt: skip
+    """Distil (or continue) the run `spec.out_dir / spec.name`; stop at spec.iterations or the time budget."""
+    run_dir = spec.out_dir / spec.name
+    if has_training_state(run_dir) and not resume:
+        raise UserError(f"{run_dir} already holds a training state: pass --resume, or another name")
+    if spec.minibatches > spec.sim.num_envs:
+        raise UserError(f"minibatches ({spec.minibatches}) must not exceed sim.num_envs ({spec.sim.num_envs})")
+    expert_folder = resolve(spec.expert)  # before anything is built or written
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(spec.seed)
+    env = build_env(spec)
+    device = torch.device(env.device)
+    expert, expert_sha = load_expert(spec, expert_folder, device)
+    hmp = HMP(spec.hmp).to(device).train()
+    opt = torch.optim.Adam(hmp.parameters(), lr=spec.learning_rate)
+    start_it = 0
+    if resume and has_training_state(run_dir):
+        meta = load_training_state(run_dir, {"student": hmp}, opt)
+        if meta.get("expert_sha256") != expert_sha[WEIGHTS_NAME]:
+            raise UserError(f"{run_dir} was distilled from another expert than {spec.expert} (weights differ)")
+        start_it = meta["iteration"]
+        torch.manual_seed(spec.seed + start_it)  # a fresh stream for the new chunk
+    (run_dir / "spec.json").write_text(spec.model_dump_json(indent=2))
+    _copy_expert(expert_folder, run_dir / EXPERT_DIR, expert_sha)
+
+    end_it = min(spec.iterations, start_it + iterations) if iterations else spec.iterations
+    deadline = time.monotonic() + 60 * max_minutes if max_minutes else None
+    steps = spec.rollout_steps * env.num_envs
+    t0, it, saved = time.monotonic(), start_it, start_it
+    log = _CsvLog(run_dir / LOG_FILE)
+    with _progress(quiet) as progress:
+        bar = progress.add_task("distill", total=end_it, completed=start_it, info="")
+        while it < end_it and (deadline is None or time.monotonic() < deadline):
+            tc = time.monotonic()
+            batch, episode_logs = collect(env, expert, spec.rollout_steps)
+            tl = time.monotonic()
+            stats = learn(hmp, opt, batch, it, spec)
+            tu = time.monotonic()
+            it += 1
+            lengths = [float(d["Episode/length_s"]) for d in episode_logs if "Episode/length_s" in d]
+            row = {"iteration": it, "collect_s": round(tl - tc, 4), "learn_s": round(tu - tl, 4),
+                   "steps_per_s": round(steps / max(tu - tc, 1e-9), 1), **stats,
+                   "episode_length_s": sum(lengths) / len(lengths) if lengths else float("nan"),
+                   "device": device_name(device)}  # fmt: skip
+            log.write(row)
+            progress.update(bar, completed=it, info=_info(row, spec.hmp.rvq.stages))
+            if it % spec.save_interval == 0 or it == end_it:
+                _save(run_dir, hmp, opt, it, env, spec, expert_sha)
+                saved = it
+    if saved != it:
+        _save(run_dir, hmp, opt, it, env, spec, expert_sha)
+    wall = time.monotonic() - t0
+    env.sim.close()
+    return ChunkSummary(run_dir, start_it, it, wall, (it - start_it) * steps / max(wall, 1e-9))
+
+
+def _info(row: dict, stages: int) -> str:
+    """The progress line: losses, per-stage batch perplexity and code usage (%)."""
+    ppl = "/".join("-" if math.isnan(row[f"perplexity_{i}"]) else f"{row[f'perplexity_{i}']:.0f}"
+                   for i in range(1, stages + 1))  # fmt: skip
+    use = "/".join("-" if math.isnan(row[f"usage_{i}"]) else f"{100 * row[f'usage_{i}']:.0f}"
+                   for i in range(1, stages + 1))  # fmt: skip
+    return (f"La {row['loss_action']:.2e} Lm {row['loss_magnitude']:.2e} Lr {row['loss_temporal']:.2e} "
+            f"Lq {row['loss_commit']:.2e} (lm {row['lambda_m']:.2f})  ppl {ppl}  use% {use}  "
+            f"{row['steps_per_s']:,.0f} steps/s")  # fmt: skip
+
+
+def _save(run_dir: Path, hmp: HMP, opt: torch.optim.Optimizer, it: int, env: LocomotionEnv, spec: DistillSpec,
+          expert_sha: dict[str, str]) -> None:  # fmt: skip
+    """Training state (student + Adam), the HMP checkpoint run_dir/hmp, and summary.json."""
+    meta = {"iteration": it, "learning_rate": spec.learning_rate, "num_envs": env.num_envs, "spec": spec.name,
+            "expert": spec.expert, "expert_sha256": expert_sha[WEIGHTS_NAME],
+            "device": device_name(torch.device(env.device))}  # fmt: skip
+    save_training_state(run_dir, {"student": hmp}, opt, meta)
+    hmp.save_pretrained(run_dir / HMP_DIR)
+    write_summary(run_dir, spec.converged_window)
+
+
+SUMMARY_KEYS = ("loss_total", "loss_action", "loss_magnitude", "loss_temporal", "loss_commit", "y_norm",
+                "yhat_norm", "quant_error", "perplexity_mean", "usage_mean")  # fmt: skip
+
+
+def write_summary(run_dir: Path, window: int) -> dict:
+    """summary.json: the log's last `window` iterations averaged (NaNs left out), atomically; returns it."""
+    with open(run_dir / LOG_FILE, newline="") as f:
+        rows = list(csv.DictReader(f))
+    last = rows[-window:]
+    out: dict = {"iterations": [int(last[0]["iteration"]), int(last[-1]["iteration"])] if last else None,
+                 "window": len(last)}  # fmt: skip
+    for k in SUMMARY_KEYS:
+        vals = [float(r[k]) for r in last if r.get(k) not in (None, "") and not math.isnan(float(r[k]))]
+        out[k] = sum(vals) / len(vals) if vals else None
+    tmp = run_dir / f".{SUMMARY_FILE}.tmp"
+    tmp.write_text(json.dumps(out, indent=2))
+    os.replace(tmp, run_dir / SUMMARY_FILE)
+    return out

@@ -1,0 +1,6 @@
+# Velocity tracking with only the first 3 of the HMP's 8 stages selectable (paper Sec. V-B, RVQ depth).
+kind: train
+extends: velocity_rt_d8.yaml
+name: velocity_rt_d3
+policy:
+  active_depth: 3
