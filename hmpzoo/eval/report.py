@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import io
 import math
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -29,6 +27,7 @@ import numpy as np  # noqa: E402
 from rich.table import Table as RichTable  # noqa: E402
 
 from hmpzoo.eval.results import Aggregate, Comparison, Result  # noqa: E402
+from hmpzoo.utils.atomic import atomic_write_bytes  # noqa: E402
 
 _ARROW = {"lower": "↓", "higher": "↑", "none": ""}
 
@@ -146,26 +145,11 @@ def markdown_report(result: Result) -> str:
 # --------------------------------------------------------------------------- files
 
 
-def _atomic_write(path: Path, data: bytes) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def save_figure(fig, path: str | Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
     plt.close(fig)
-    return _atomic_write(Path(path), buf.getvalue())
+    return atomic_write_bytes(Path(path), buf.getvalue())
 
 
 # --------------------------------------------------------------------------- plots
@@ -314,7 +298,7 @@ def write_report(result: Result, out_dir: str | Path, duration_s: float | None =
     duration_s: rollout length for the recovery timeline (default: the latest time in the falls table).
     """
     out = Path(out_dir)
-    files = [_atomic_write(out / "report.md", markdown_report(result).encode())]
+    files = [atomic_write_bytes(out / "report.md", markdown_report(result).encode())]
     label = f"{result.label} ({result.protocol.name})"
     if _has(result, "segments", ("cmd_vx_mps", "cmd_vy_mps", "cmd_wz_radps", "vx_mps", "vy_mps", "wz_radps")):
         t = result.tables["segments"]

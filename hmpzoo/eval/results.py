@@ -18,10 +18,8 @@ import contextlib
 import hashlib
 import importlib.metadata
 import math
-import os
 import platform
 import subprocess
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -34,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationIn
 from hmpzoo import __version__
 from hmpzoo.eval import stats
 from hmpzoo.eval.protocol import BootstrapSpec, MetricDef, ProtocolSpec
+from hmpzoo.utils.atomic import atomic_write_bytes
 
 SCHEMA_VERSION = 1
 RESULT_FILE = "result.json"
@@ -435,21 +434,7 @@ def write_result(result: Result, out_dir: str | Path, filename: str = RESULT_FIL
 
     A reader sees either the old file or the complete new one, never a part.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    text = result.model_dump_json(indent=1)
-    fd, tmp = tempfile.mkstemp(prefix=f".{filename}.", suffix=".tmp", dir=out)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, out / filename)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out / filename
+    return atomic_write_bytes(Path(out_dir) / filename, (result.model_dump_json(indent=1) + "\n").encode())
 
 
 def read_result(path: str | Path) -> Result:

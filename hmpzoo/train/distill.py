@@ -27,8 +27,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +45,7 @@ from hmpzoo.train.distill_config import DistillSpec
 from hmpzoo.train.distill_loss import distill_loss_from_output, magnitude_weight
 from hmpzoo.train.ppo import ChunkSummary, _CsvLog, _progress, device_name
 from hmpzoo.train.state import has_training_state, load_training_state, save_training_state
+from hmpzoo.utils.atomic import atomic_write_bytes
 from hmpzoo.zoo.checkpoint import CONFIG_NAME, WEIGHTS_NAME
 from hmpzoo.zoo.refs import checkpoint_hashes, resolve
 
@@ -94,9 +93,7 @@ def _copy_expert(src: Path, dst: Path, hashes: dict[str, str]) -> None:
     for name in (CONFIG_NAME, WEIGHTS_NAME):
         if (dst / name).is_file() and checkpoint_hashes(dst).get(name) == hashes[name]:
             continue
-        tmp = dst / f".{name}.tmp"
-        shutil.copyfile(src / name, tmp)
-        os.replace(tmp, dst / name)
+        atomic_write_bytes(dst / name, (src / name).read_bytes())
 
 
 # ----------------------------------------------------------------------------- collect, learn
@@ -281,7 +278,5 @@ def write_summary(run_dir: Path, window: int) -> dict:
     for k in SUMMARY_KEYS:
         vals = [float(r[k]) for r in last if r.get(k) not in (None, "") and not math.isnan(float(r[k]))]
         out[k] = sum(vals) / len(vals) if vals else None
-    tmp = run_dir / f".{SUMMARY_FILE}.tmp"
-    tmp.write_text(json.dumps(out, indent=2))
-    os.replace(tmp, run_dir / SUMMARY_FILE)
+    atomic_write_bytes(run_dir / SUMMARY_FILE, json.dumps(out, indent=2).encode())
     return out

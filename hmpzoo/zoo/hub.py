@@ -307,7 +307,7 @@ def _record_path(cache: Path, repo: str, revision: str, sub: str) -> Path:
 def _write_record(path: Path, entries: list[FileEntry]) -> None:
     import json
 
-    from hmpzoo.zoo.checkpoint import atomic_write_bytes
+    from hmpzoo.utils.atomic import atomic_write_bytes
 
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(path, json.dumps([e.model_dump() for e in entries], indent=1).encode())
