@@ -1,4 +1,8 @@
-"""`hmpzoo train SPEC`: train what a train spec declares, resumable."""
+"""`hmpzoo train SPEC`: train what a train spec declares, resumable.
+
+Under `torchrun --nproc-per-node N -m hmpzoo train SPEC` the N ranks share the run (`hmpzoo.distributed`):
+each steps `sim.num_envs / N` envs on its own device; rank 0 logs and writes the run folder.
+"""
 
 from __future__ import annotations
 
@@ -20,19 +24,22 @@ def train_cmd(
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Train a policy from a spec; the run folder holds the training state, a CSV log and the spec."""
+    from hmpzoo import distributed
+
     kind = read_spec(spec_file, set_)[0].get("kind", "train")
     if kind == "distill":  # phase 2: the HMP distilled from an expert
-        from hmpzoo.train.distill import distill
-        from hmpzoo.train.distill_config import DistillSpec
-
-        s = distill(load_spec(DistillSpec, spec_file, set_), resume=resume, max_minutes=max_minutes,
-                    iterations=iterations, quiet=quiet)  # fmt: skip
+        from hmpzoo.train.distill import distill as run
+        from hmpzoo.train.distill_config import DistillSpec as kind_spec
     else:
-        from hmpzoo.train.ppo import train
+        from hmpzoo.train.ppo import train as run
 
-        spec = load_spec(TrainSpec, spec_file, set_)
-        s = train(spec, resume=resume, max_minutes=max_minutes, iterations=iterations, quiet=quiet)
-    Console(stderr=True).print(
-        f"[green]ok[/] {s.run_dir}: iterations {s.first_iteration} -> {s.last_iteration} "
-        f"in {s.wall_s:.0f} s ({s.steps_per_s:,.0f} env steps/s)"
-    )
+        kind_spec = TrainSpec
+    spec = load_spec(kind_spec, spec_file, set_)
+    with distributed.session(distributed.rank_device(spec.sim)) as ranks:
+        s = run(spec, resume=resume, max_minutes=max_minutes, iterations=iterations, quiet=quiet)
+    if ranks.is_main:
+        on = f" on {ranks.world_size} ranks" if ranks.world_size > 1 else ""
+        Console(stderr=True).print(
+            f"[green]ok[/] {s.run_dir}: iterations {s.first_iteration} -> {s.last_iteration} "
+            f"in {s.wall_s:.0f} s ({s.steps_per_s:,.0f} env steps/s{on})"
+        )

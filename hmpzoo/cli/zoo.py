@@ -111,7 +111,7 @@ def push_cmd(
         updated = m.model_copy(
             update={"hub": HubLocation(repo=repo, revision=res.revision, subfolder=subfolder), "files": res.files}
         )
-        from hmpzoo.utils.atomic import atomic_write_bytes
+        from hmpzoo.utils.files import atomic_write_bytes
 
         atomic_write_bytes(manifest, dump_manifest(updated).encode())
         console.print(f"[green]updated[/] {manifest}: hub.revision and files now pin this commit")

@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 from rich.table import Table as RichTable  # noqa: E402
 
 from hmpzoo.eval.results import Aggregate, Comparison, Result  # noqa: E402
-from hmpzoo.utils.atomic import atomic_write_bytes  # noqa: E402
+from hmpzoo.utils.files import atomic_write_bytes  # noqa: E402
 
 _ARROW = {"lower": "↓", "higher": "↑", "none": ""}
 

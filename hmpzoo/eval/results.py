@@ -15,7 +15,6 @@ version and the sha256 of its resolved spec.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import importlib.metadata
 import math
 import platform
@@ -32,7 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationIn
 from hmpzoo import __version__
 from hmpzoo.eval import stats
 from hmpzoo.eval.protocol import BootstrapSpec, MetricDef, ProtocolSpec
-from hmpzoo.utils.atomic import atomic_write_bytes
+from hmpzoo.utils.files import atomic_write_bytes
 
 SCHEMA_VERSION = 1
 RESULT_FILE = "result.json"
@@ -310,15 +309,6 @@ def git_state(path: str | Path | None = None) -> tuple[str | None, bool | None]:
     except (OSError, subprocess.SubprocessError):
         return None, None
     return commit or None, bool(status.strip())
-
-
-def sha256_file(path: str | Path) -> str:
-    """sha256 hex digest of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def collect_provenance(

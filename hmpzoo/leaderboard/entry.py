@@ -30,7 +30,7 @@ from hmpzoo.eval.protocol import Task
 from hmpzoo.eval.results import Result
 from hmpzoo.specs.base import Spec
 from hmpzoo.specs.loader import load_spec
-from hmpzoo.utils.atomic import atomic_write_bytes
+from hmpzoo.utils.files import atomic_write_bytes
 from hmpzoo.zoo.manifest import ZooError, safe_relpath
 
 ENTRY_SCHEMA = 1

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from hmpzoo.leaderboard.board import Board, board_names, leaderboards_dir, open_board
 from hmpzoo.leaderboard.ranking import Ranked, rank_entries
-from hmpzoo.utils.atomic import atomic_write_bytes
+from hmpzoo.utils.files import atomic_write_bytes
 
 ARROW = {"lower": "↓", "higher": "↑", "none": ""}
 

@@ -38,7 +38,7 @@ from hmpzoo.models.distributions import MASKED_INDEX, StoredParams
 from hmpzoo.models.history import mlp
 from hmpzoo.models.hmp import HMP
 from hmpzoo.specs.base import Spec
-from hmpzoo.utils.atomic import atomic_write_bytes
+from hmpzoo.utils.files import atomic_write_bytes, sha256_file
 from hmpzoo.zoo import checkpoint
 
 MODEL_TYPE, FORMAT_VERSION = "code_policy", 1
@@ -247,7 +247,7 @@ class CodePolicy(nn.Module):
         hashes = checkpoint_hashes(src)
         dst.mkdir(parents=True, exist_ok=True)
         for name, sha in hashes.items():
-            if not (dst / name).is_file() or checkpoint.sha256_file(dst / name) != sha:
+            if not (dst / name).is_file() or sha256_file(dst / name) != sha:
                 atomic_write_bytes(dst / name, (src / name).read_bytes())
         self.hmp_meta = {**self.hmp_meta, "folder": HMP_SUBFOLDER, "sha256": hashes}
         return checkpoint.save_module(directory, self, self.config())

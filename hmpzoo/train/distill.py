@@ -45,7 +45,7 @@ from hmpzoo.train.distill_config import DistillSpec
 from hmpzoo.train.distill_loss import distill_loss_from_output, magnitude_weight
 from hmpzoo.train.ppo import ChunkSummary, _CsvLog, _progress, device_name
 from hmpzoo.train.state import has_training_state, load_training_state, save_training_state
-from hmpzoo.utils.atomic import atomic_write_bytes
+from hmpzoo.utils.files import atomic_write_bytes
 from hmpzoo.zoo.checkpoint import CONFIG_NAME, WEIGHTS_NAME
 from hmpzoo.zoo.refs import checkpoint_hashes, resolve
 

@@ -33,7 +33,7 @@ import torch
 from pydantic import ValidationError
 from torch import Tensor, nn
 
-from hmpzoo.utils.atomic import atomic_write_bytes
+from hmpzoo.utils.files import atomic_write_bytes
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
@@ -65,15 +65,6 @@ class CheckpointError(ValueError):
 
 
 # ----------------------------------------------------------------------------- hashing, atomic write
-
-
-def sha256_file(path: str | os.PathLike[str]) -> str:
-    """Hex sha256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 # ----------------------------------------------------------------------------- header validation

@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
+from hmpzoo.utils.files import sha256_file
 from hmpzoo.zoo.manifest import (
     ALLOWED_SUFFIXES,
     PAPER_CITATION,
@@ -75,15 +76,6 @@ def endpoint_url(endpoint: str | None = None) -> str:
 
 
 # ----------------------------------------------------------------------------- hashing
-
-
-def sha256_file(path: str | os.PathLike[str]) -> str:
-    """Hex sha256 of a file's bytes (follows symlinks)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def git_blob_sha1(path: str | os.PathLike[str]) -> str:
@@ -307,7 +299,7 @@ def _record_path(cache: Path, repo: str, revision: str, sub: str) -> Path:
 def _write_record(path: Path, entries: list[FileEntry]) -> None:
     import json
 
-    from hmpzoo.utils.atomic import atomic_write_bytes
+    from hmpzoo.utils.files import atomic_write_bytes
 
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(path, json.dumps([e.model_dump() for e in entries], indent=1).encode())

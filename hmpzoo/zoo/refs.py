@@ -18,6 +18,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from hmpzoo.utils.files import sha256_file
 from hmpzoo.zoo import hub, registry
 from hmpzoo.zoo.manifest import ID_RE, REPO_RE, FileEntry, ZooError, is_commit, safe_relpath
 
@@ -167,4 +168,4 @@ def checkpoint_hashes(folder: str | os.PathLike[str]) -> dict[str, str]:
     missing = [n for n in CHECKPOINT_FILES if not (d / n).is_file()]
     if missing:
         raise RefError(f"{d}: no {' and no '.join(missing)}")
-    return {n: hub.sha256_file(d / n) for n in CHECKPOINT_FILES}
+    return {n: sha256_file(d / n) for n in CHECKPOINT_FILES}

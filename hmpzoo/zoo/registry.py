@@ -16,6 +16,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from hmpzoo.utils.files import sha256_file
 from hmpzoo.zoo import hub
 from hmpzoo.zoo.manifest import ZooError, ZooManifest, load_manifest, local_dir
 
@@ -115,7 +116,7 @@ def verify_folder(entry: ZooEntry, folder: Path) -> Path:
         size = p.stat().st_size
         if size != f.size:
             raise ZooError(f"{p}: {size} bytes, {entry.path.name} pins {f.size}")
-        digest = hub.sha256_file(p)
+        digest = sha256_file(p)
         if digest != f.sha256:
             raise ZooError(f"{p}: sha256 {digest[:16]}... does not match {entry.path.name} ({f.sha256[:16]}...)")
     return folder

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from hmpzoo.cli.app import _default_subcommand, app
 from hmpzoo.cli.errors import UserError, run_guarded
@@ -28,19 +27,10 @@ MOTIONS = ROOT / "specs/motions/synthetic_tiny.yaml"
 TINY = ["num_envs=4", "duration_s=1.0", "bootstrap.n_resamples=200"]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
     """A distillation run folder (hmp/ + expert/) from a 1-iteration expert and 2 distillation iterations."""
     out = tmp_path_factory.mktemp("runs")
-    torch.set_num_threads(1)
     ex = load_spec(TrainSpec, ROOT / "specs/train/expert_smoke_cpu.yaml",
                    [f"out_dir={out}", "iterations=1", "sim.num_envs=16", "sim.threads=1",
                       f"task.motions={MOTIONS}"])  # fmt: skip

@@ -24,19 +24,10 @@ ROOT = Path(__file__).resolve().parents[2]
 MOTIONS = ROOT / "specs/motions/synthetic_tiny.yaml"
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def expert(tmp_path_factory) -> Path:
     """An expert policy folder from one PPO iteration of the smoke spec (weights barely trained, but real)."""
     out = tmp_path_factory.mktemp("expert")
-    torch.set_num_threads(1)
     spec = load_spec(TrainSpec, ROOT / "specs/train/expert_smoke_cpu.yaml",
                      [f"out_dir={out}", "iterations=1", "sim.num_envs=16", "sim.threads=1",
                       f"task.motions={MOTIONS}"])  # fmt: skip

@@ -3,14 +3,10 @@ rows, twice in a row and whatever the thread count."""
 
 from __future__ import annotations
 
-import torch
-
 from hmpzoo.eval.protocol import load_protocol
 from hmpzoo.eval.runner import run_protocol
 from hmpzoo.sim.config import SimSpec
 from hmpzoo.specs.run import RunSpec
-
-torch.set_num_threads(1)
 
 
 def _run(threads: int, seed: int = 1):

@@ -6,12 +6,9 @@ import math
 from pathlib import Path
 
 import pytest
-import torch
 
 from hmpzoo.eval.protocol import load_protocol, protocols_dir
 from hmpzoo.eval.runner import run_protocol, write_outputs
-
-torch.set_num_threads(1)
 
 
 def test_navigation_end_to_end(tmp_path: Path) -> None:

@@ -16,8 +16,6 @@ from hmpzoo.sim import make_sim
 from hmpzoo.sim.config import SimSpec
 from hmpzoo.tasks.recovery import RecoveryTask, RecoveryTaskSpec
 
-torch.set_num_threads(1)
-
 
 def test_recovery_end_to_end(tmp_path: Path) -> None:
     # kicks at 0.5, 1.5, 2.5 s; a PD-damping policy falls once and stays down; 0.5 s window: falls are counted

@@ -12,7 +12,6 @@ from hmpzoo.eval.protocol import load_protocol
 from hmpzoo.eval.runner import run_protocol, write_outputs
 from hmpzoo.eval.speed_progression import heading_yaw_rate, wrap_angle
 
-torch.set_num_threads(1)
 SPEEDS = [0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0]
 
 

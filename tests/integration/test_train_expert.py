@@ -16,14 +16,6 @@ from hmpzoo.train.state import has_training_state
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _spec(tmp_path: Path, iterations: int) -> TrainSpec:
     return load_spec(TrainSpec, ROOT / "specs/train/expert_smoke_cpu.yaml",
                      [f"out_dir={tmp_path}", f"iterations={iterations}", "sim.num_envs=32", "sim.threads=1",

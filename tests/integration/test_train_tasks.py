@@ -39,14 +39,6 @@ ITERATIONS = 12
 MIN_RISE = {"velocity": 0.1, "navigation": 0.1, "recovery": 0.002}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def tiny_hmp(folder: Path, code_scale: float = 1.5, seed: int = 0) -> Path:
     """The smoke-test HMP of the module docstring (M = 2, K = 2, d = 8), saved to `folder`."""
     torch.manual_seed(seed)

@@ -12,6 +12,7 @@ import torch
 from safetensors.torch import save as st_save
 from torch import nn
 
+from hmpzoo.utils.files import sha256_file
 from hmpzoo.zoo.checkpoint import (
     CONFIG_NAME,
     WEIGHTS_NAME,
@@ -22,7 +23,6 @@ from hmpzoo.zoo.checkpoint import (
     module_state,
     save_module,
     save_pretrained,
-    sha256_file,
 )
 
 

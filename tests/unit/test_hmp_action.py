@@ -27,14 +27,6 @@ from hmpzoo.zoo.checkpoint import CheckpointError
 M, K, N = 4, 16, 4
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _hmp(seed: int = 0) -> HMP:
     torch.manual_seed(seed)
     spec = HMPSpec(latent_dim=16, history=HistoryEncoderSpec(channels=(8,), out_dim=12), ref_hidden=(32,),
