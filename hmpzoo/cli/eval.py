@@ -1,4 +1,8 @@
-"""`hmpzoo eval SPEC` (run protocols on policies) and `hmpzoo eval compare A B`."""
+"""`hmpzoo eval SPEC` (run protocols on policies) and `hmpzoo eval compare A B`.
+
+Under `torchrun --nproc-per-node N -m hmpzoo eval SPEC` each protocol runs in N shards of `num_envs / N`
+envs, seeds `seed + rank` (`hmpzoo.eval.runner`); rank 0 prints and writes the results.
+"""
 
 from __future__ import annotations
 
@@ -21,6 +25,7 @@ def run_cmd(
     report: bool = typer.Option(None, "--report/--no-report", help="write report.md and plots"),
 ) -> None:
     """Run every protocol of the spec on every policy; print a table, write result.json (+ report) each."""
+    from hmpzoo import distributed
     from hmpzoo.eval.config import EvalSpec
     from hmpzoo.eval.policies import load_policy
     from hmpzoo.eval.protocol import load_protocol
@@ -31,16 +36,20 @@ def run_cmd(
     spec = load_spec(EvalSpec, spec_file, set_)
     # everything is resolved (protocols, checkpoints) before anything runs or is written
     protocols = [load_protocol(p) for p in spec.protocols]
-    device = "cpu" if spec.sim.backend == "mujoco" else spec.sim.device
+    device = distributed.rank_device(spec.sim)  # the CPU for mujoco; cuda:LOCAL_RANK under torchrun
     policies = {ref: load_policy(ref, device) for ref in spec.policies}
     root = out or spec.out_dir / spec.name
-    console = Console()
-    for protocol in protocols:
-        for ref in spec.policies:
-            console.print(f"[bold]{protocol.name}[/] v{protocol.version} · {ref} · {spec.sim.backend} "
-                          f"({protocol.num_envs} envs x {protocol.duration_s:g} s)")  # fmt: skip
-            result = run_protocol(protocol, policies[ref], spec)
-            path = write_outputs(result, root / protocol.name / slug(ref), spec.report if report is None else report,
-                                 protocol.duration_s)  # fmt: skip
-            console.print(result_table(result))
-            console.print(f"[green]wrote[/] {path}  ({result.provenance.wall_time_s:.1f} s)")
+    with distributed.session(device) as ranks:
+        console = Console(quiet=not ranks.is_main)
+        on = f", {ranks.world_size} ranks" if ranks.world_size > 1 else ""
+        for protocol in protocols:
+            for ref in spec.policies:
+                console.print(f"[bold]{protocol.name}[/] v{protocol.version} · {ref} · {spec.sim.backend} "
+                              f"({protocol.num_envs} envs x {protocol.duration_s:g} s{on})")  # fmt: skip
+                result = run_protocol(protocol, policies[ref], spec)
+                if not ranks.is_main:
+                    continue
+                path = write_outputs(result, root / protocol.name / slug(ref),
+                                     spec.report if report is None else report, protocol.duration_s)  # fmt: skip
+                console.print(result_table(result))
+                console.print(f"[green]wrote[/] {path}  ({result.provenance.wall_time_s:.1f} s)")

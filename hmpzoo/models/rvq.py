@@ -17,6 +17,10 @@ r^(m+1) = r^(m) - e^(m)); y_hat = sum of the chosen codes of the active stages.
   below the threshold after ln(1/threshold)/(1 - decay) updates (230 at the defaults).
 - Quantizer dropout: one M' ~ U{1..M} per training forward; stages > M' are
   skipped (their indices are -1, they get no EMA update). Evaluation uses all M.
+- Several ranks (`synchronized`, set by distillation under torchrun): the sampled M' is rank 0's;
+  the counts n_k and residual sums of each update are summed over the ranks before the EMA step
+  (so perplexity and usage are those of the global batch); codes (re)initialised from residuals,
+  at a stage's first use or as dead-code refills, are rank 0's. The codebooks stay identical.
 - Gradient estimator per stage: the rotation trick (Fifty et al. 2025) or the
   straight-through estimator; both leave the forward value equal to the code.
 - Commitment loss L_q = beta / M' * sum_{m <= M'} mean_batch mean_dims (r^(m) - sg(e^(m)))^2.
@@ -35,6 +39,7 @@ import torch
 from pydantic import Field, PositiveInt
 from torch import Tensor, nn
 
+from hmpzoo import distributed
 from hmpzoo.specs.base import Spec
 
 
@@ -153,7 +158,11 @@ class ResidualVQ(nn.Module):
 
     Buffers (the checkpoint keys under this module): embed (M, K, d) the codes,
     embed_sum (M, K, d) and cluster_size (M, K) the EMA state, initialised (M,) bool.
+    `synchronized`: keep the codebooks identical across the ranks of a process group (see the module
+    docstring); every rank must then run the same training forwards.
     """
+
+    synchronized: bool = False
 
     def __init__(self, spec: RVQSpec) -> None:
         super().__init__()
@@ -174,7 +183,10 @@ class ResidualVQ(nn.Module):
         """M' ~ U{1..M} (global torch RNG) with dropout in training, else M."""
         M = self.spec.stages
         if self.training and self.spec.dropout:
-            return int(torch.randint(1, M + 1, ()).item())
+            depth = torch.randint(1, M + 1, ())
+            if self.synchronized:
+                depth = distributed.broadcast_(depth.to(self.embed.device))
+            return int(depth.item())
         return M
 
     def forward(self, y: Tensor, depth: int | None = None) -> RVQOutput:
@@ -188,6 +200,8 @@ class ResidualVQ(nn.Module):
             raise ValueError(f"depth must be in 1..{M}, got {depth}")
         update = self.training
         N = y.shape[0]
+        sync = update and self.synchronized and distributed.is_initialized()
+        n_total = N * distributed.world_size() if sync else N  # samples behind the counts
         nan = float("nan")
         indices = torch.full((N, M), -1, dtype=torch.long, device=y.device)
         codes: list[Tensor] = []
@@ -216,11 +230,13 @@ class ResidualVQ(nn.Module):
                 indices[:, m] = idx
                 norms[m + 1] = residual.norm(dim=-1).mean()
                 counts = torch.bincount(idx, minlength=K).to(torch.float32)
-                p = counts / N
+                if sync:
+                    distributed.all_reduce_sum_(counts)
+                p = counts / n_total
                 perplexity[m] = torch.exp(-(p * torch.log(p.clamp_min(1e-30))).sum())
                 usage[m] = (counts > 0).float().mean()
                 if update:
-                    revived[m] = self._ema_update(m, u.detach(), idx, counts)
+                    revived[m] = self._ema_update(m, u.detach(), idx, counts, sync)
         if update and not self._ready:
             self._ready = bool(self.initialised.all())
         return RVQOutput(
@@ -279,16 +295,24 @@ class ResidualVQ(nn.Module):
     @torch.no_grad()
     def _init_stage(self, m: int, u: Tensor) -> None:
         self.embed[m] = self._sample(u, self.spec.codes)
+        if self.synchronized:
+            distributed.broadcast_(self.embed[m])
         self.embed_sum[m] = self.embed[m]
         self.cluster_size[m] = 1.0
         self.initialised[m] = True
 
     @torch.no_grad()
-    def _ema_update(self, m: int, u: Tensor, idx: Tensor, counts: Tensor) -> Tensor:
-        """One EMA step of stage m from residuals u (N, d) assigned to idx (N,); returns #revived."""
+    def _ema_update(self, m: int, u: Tensor, idx: Tensor, counts: Tensor, sync: bool = False) -> Tensor:
+        """One EMA step of stage m from residuals u (N, d) assigned to idx (N,); returns #revived.
+
+        sync: counts (K,) are already summed over the ranks; the sums are summed here, and refills are
+        rank 0's residuals.
+        """
         spec = self.spec
         decay = spec.decay
         sums = torch.zeros_like(self.embed_sum[m]).index_add_(0, idx, u.to(self.embed_sum.dtype))
+        if sync:
+            distributed.all_reduce_sum_(sums)
         self.cluster_size[m].mul_(decay).add_(counts.to(self.cluster_size.dtype), alpha=1.0 - decay)
         self.embed_sum[m].mul_(decay).add_(sums, alpha=1.0 - decay)
         c = self.cluster_size[m]
@@ -299,6 +323,8 @@ class ResidualVQ(nn.Module):
             return torch.zeros((), dtype=torch.long, device=u.device)
         dead = c < spec.dead_code_threshold  # (K,); applied with where: no device sync
         fresh = self._sample(u, spec.codes)
+        if sync:
+            distributed.broadcast_(fresh)
         self.embed[m] = torch.where(dead.unsqueeze(-1), fresh, self.embed[m])
         self.embed_sum[m] = torch.where(dead.unsqueeze(-1), fresh, self.embed_sum[m])
         self.cluster_size[m] = torch.where(dead, torch.ones_like(c), c)

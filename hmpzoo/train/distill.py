@@ -20,6 +20,14 @@ The run folder also holds `expert/`, a byte copy of the expert checkpoint distil
 codebook protocol finds it there: `hmpzoo.eval.policies.HMPCheckpoint`), `spec.json` and
 `summary.json` (losses averaged over the last `converged_window` iterations: the paper's
 "converged training losses").
+
+Under torchrun (`hmpzoo.distributed`) each rank rolls the expert out in its own `num_envs / N` envs (seed
++ rank, env and torch); the student starts from rank 0's weights and codebooks, its gradients are averaged
+over the ranks, and the RVQ and the observation normalisers run `synchronized` (rank 0's quantizer-dropout
+depth; EMA counts and sums and the normalisers' batch moments over all ranks' batches; rank 0's code
+(re)initialisations), so the students stay bitwise identical. Logged
+losses and norms are means over the ranks; perplexity and usage are those of the global batch. Only
+rank 0 writes the run folder; every rank loads the training state on resume.
 """
 
 from __future__ import annotations
@@ -34,10 +42,13 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from hmpzoo import distributed
 from hmpzoo.cli.errors import UserError
 from hmpzoo.envs.env import LocomotionEnv
 from hmpzoo.models.expert import ExpertPolicy
 from hmpzoo.models.hmp import HMP
+from hmpzoo.models.normalizer import RunningNorm
+from hmpzoo.models.rvq import ResidualVQ
 from hmpzoo.motion.library import MotionLibrary
 from hmpzoo.sim import make_sim
 from hmpzoo.tasks.tracking import TrackingTask
@@ -67,7 +78,11 @@ class Rollout:
 
 
 def build_env(spec: DistillSpec) -> LocomotionEnv:
-    """The tracking env of the spec (robot, backend, motions, randomization, noise), history of the HMP's length."""
+    """The tracking env of the spec (robot, backend, motions, randomization, noise), history of the HMP's length.
+
+    Under torchrun: this rank's env (`distributed.shard_run_spec`: num_envs / N, its device, seed + rank).
+    """
+    spec = distributed.shard_run_spec(spec)
     sim = make_sim(spec.robot, spec.sim)
     library = MotionLibrary.from_spec(spec.task.motions, sim.robot, device=sim.device, sampling=spec.task.sampling)
     return LocomotionEnv(sim, TrackingTask(spec.task, library), spec.randomization, spec.noise, seed=spec.seed,
@@ -154,6 +169,7 @@ def learn(hmp: HMP, opt: torch.optim.Optimizer, batch: Rollout, iteration: int, 
                                               spec=spec.loss)  # fmt: skip
             opt.zero_grad(set_to_none=True)
             losses.total.backward()
+            distributed.all_reduce_gradients_(hmp.parameters())  # the mean over the ranks (no-op alone)
             if spec.max_grad_norm is not None:
                 torch.nn.utils.clip_grad_norm_(hmp.parameters(), spec.max_grad_norm)
             opt.step()
@@ -168,7 +184,7 @@ def learn(hmp: HMP, opt: torch.optim.Optimizer, batch: Rollout, iteration: int, 
                 rec.setdefault(k, []).append(v.detach().float().reshape(()))
             ppl.append(q.perplexity.detach())
             use.append(q.usage.detach())
-    means = torch.stack([torch.stack(v).mean() for v in rec.values()]).tolist()  # one device sync
+    means = distributed.all_reduce_mean_(torch.stack([torch.stack(v).mean() for v in rec.values()])).tolist()
     stats = dict(zip(rec, means, strict=True))
     stats["revived"] = stats["revived"] * len(rec["revived"])  # a sum, not a mean
     ppl_s, use_s = torch.stack(ppl).nanmean(0).cpu(), torch.stack(use).nanmean(0).cpu()
@@ -191,15 +207,22 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
     run_dir = spec.out_dir / spec.name
     if has_training_state(run_dir) and not resume:
         raise UserError(f"{run_dir} already holds a training state: pass --resume, or another name")
-    if spec.minibatches > spec.sim.num_envs:
-        raise UserError(f"minibatches ({spec.minibatches}) must not exceed sim.num_envs ({spec.sim.num_envs})")
+    distributed.init(distributed.rank_device(spec.sim))
+    world, main = distributed.world_size(), distributed.is_main()
+    local_envs = distributed.shard_num_envs(spec.sim.num_envs)
+    if spec.minibatches > local_envs:
+        each = f" ({local_envs} on each of {world} ranks)" if world > 1 else ""
+        raise UserError(f"minibatches ({spec.minibatches}) must not exceed sim.num_envs ({spec.sim.num_envs}){each}")
     expert_folder = resolve(spec.expert)  # before anything is built or written
     run_dir.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(spec.seed)
+    torch.manual_seed(distributed.rank_seed(spec.seed))
     env = build_env(spec)
     device = torch.device(env.device)
     expert, expert_sha = load_expert(spec, expert_folder, device)
     hmp = HMP(spec.hmp).to(device).train()
+    for mod in hmp.modules():  # codebooks and normalisers: statistics of all ranks' batches (module docstring)
+        if isinstance(mod, (ResidualVQ, RunningNorm)):
+            mod.synchronized = world > 1
     opt = torch.optim.Adam(hmp.parameters(), lr=spec.learning_rate)
     start_it = 0
     if resume and has_training_state(run_dir):
@@ -207,18 +230,20 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
         if meta.get("expert_sha256") != expert_sha[WEIGHTS_NAME]:
             raise UserError(f"{run_dir} was distilled from another expert than {spec.expert} (weights differ)")
         start_it = meta["iteration"]
-        torch.manual_seed(spec.seed + start_it)  # a fresh stream for the new chunk
-    (run_dir / "spec.json").write_text(spec.model_dump_json(indent=2))
-    _copy_expert(expert_folder, run_dir / EXPERT_DIR, expert_sha)
+        torch.manual_seed(distributed.rank_seed(spec.seed + start_it))  # a fresh stream for the new chunk
+    distributed.broadcast_module_(hmp)  # rank 0's student (fresh or resumed) on every rank
+    if main:
+        (run_dir / "spec.json").write_text(spec.model_dump_json(indent=2))
+        _copy_expert(expert_folder, run_dir / EXPERT_DIR, expert_sha)
 
     end_it = min(spec.iterations, start_it + iterations) if iterations else spec.iterations
     deadline = time.monotonic() + 60 * max_minutes if max_minutes else None
-    steps = spec.rollout_steps * env.num_envs
+    steps = spec.rollout_steps * env.num_envs * world  # all ranks' env steps an iteration
     t0, it, saved = time.monotonic(), start_it, start_it
-    log = _CsvLog(run_dir / LOG_FILE)
-    with _progress(quiet) as progress:
+    log = _CsvLog(run_dir / LOG_FILE) if main else None
+    with _progress(quiet or not main) as progress:
         bar = progress.add_task("distill", total=end_it, completed=start_it, info="")
-        while it < end_it and (deadline is None or time.monotonic() < deadline):
+        while it < end_it and not distributed.agree(deadline is not None and time.monotonic() >= deadline):
             tc = time.monotonic()
             batch, episode_logs = collect(env, expert, spec.rollout_steps)
             tl = time.monotonic()
@@ -226,6 +251,9 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
             tu = time.monotonic()
             it += 1
             lengths = [float(d["Episode/length_s"]) for d in episode_logs if "Episode/length_s" in d]
+            lengths = [x for rank_lengths in (distributed.gather_objects(lengths) or []) for x in rank_lengths]
+            if not main:
+                continue
             row = {"iteration": it, "collect_s": round(tl - tc, 4), "learn_s": round(tu - tl, 4),
                    "steps_per_s": round(steps / max(tu - tc, 1e-9), 1), **stats,
                    "episode_length_s": sum(lengths) / len(lengths) if lengths else float("nan"),
@@ -235,11 +263,13 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
             if it % spec.save_interval == 0 or it == end_it:
                 _save(run_dir, hmp, opt, it, env, spec, expert_sha)
                 saved = it
-    if saved != it:
+    if main and saved != it:
         _save(run_dir, hmp, opt, it, env, spec, expert_sha)
     wall = time.monotonic() - t0
+    digest = distributed.state_sha256({"student": hmp})
+    distributed.check_same(digest, "HMP students (weights and codebooks)")  # and the saves are complete
     env.sim.close()
-    return ChunkSummary(run_dir, start_it, it, wall, (it - start_it) * steps / max(wall, 1e-9))
+    return ChunkSummary(run_dir, start_it, it, wall, (it - start_it) * steps / max(wall, 1e-9), digest)
 
 
 def _info(row: dict, stages: int) -> str:
@@ -256,7 +286,7 @@ def _info(row: dict, stages: int) -> str:
 def _save(run_dir: Path, hmp: HMP, opt: torch.optim.Optimizer, it: int, env: LocomotionEnv, spec: DistillSpec,
           expert_sha: dict[str, str]) -> None:  # fmt: skip
     """Training state (student + Adam), the HMP checkpoint run_dir/hmp, and summary.json."""
-    meta = {"iteration": it, "learning_rate": spec.learning_rate, "num_envs": env.num_envs, "spec": spec.name,
+    meta = {"iteration": it, "learning_rate": spec.learning_rate, "num_envs": spec.sim.num_envs, "spec": spec.name,
             "expert": spec.expert, "expert_sha256": expert_sha[WEIGHTS_NAME],
             "device": device_name(torch.device(env.device))}  # fmt: skip
     save_training_state(run_dir, {"student": hmp}, opt, meta)

@@ -9,6 +9,13 @@ one), collect `num_steps_per_env` steps, compute returns, update, log one CSV ro
 the inference policy every `save_interval` iterations and at the end. `--resume` continues from the run
 folder's training state; `max_minutes` ends the chunk cleanly (with a save) so a GPU lease of a few minutes
 can train in pieces. A code policy's run records the sha256 of its HMP and refuses to resume on another.
+
+Under torchrun (`hmpzoo.distributed`) every rank builds its env with `num_envs / N` envs on its own device,
+seeded `seed + rank` (env and torch), and rsl-rl's PPO gets the `multi_gpu` configuration: rank 0's actor and
+critic are broadcast at the start, gradients and the KL are all-reduced and the learning rate is rank 0's, and
+rsl-rl's observation normalizers reduce their statistics over the ranks, so the models stay identical. Every
+rank loads the training state on `--resume`; only rank 0 writes the CSV, the progress bar, the training state
+and the policy. Rewards and episode terms in the log are over all ranks' envs; steps/s counts all ranks.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rsl_rl.algorithms import PPO
 from tensordict import TensorDict
 
+from hmpzoo import distributed
 from hmpzoo.envs.build import build_env
 from hmpzoo.envs.env import LocomotionEnv
 from hmpzoo.envs.hmp_action import HMPAction
@@ -63,7 +71,7 @@ def rsl_rl_config(spec: TrainSpec, env: LocomotionEnv | None = None) -> dict:
     return {
         "num_steps_per_env": a.num_steps_per_env,
         "obs_groups": {"actor": ["proprio", "history", "command"], "critic": ["critic"]},
-        "multi_gpu": None,
+        "multi_gpu": distributed.multi_gpu_cfg(),  # None for one process
         "algorithm": {
             "class_name": "PPO",
             **a.model_dump(exclude={"num_steps_per_env"}),
@@ -85,6 +93,7 @@ class ChunkSummary:
     last_iteration: int
     wall_s: float
     steps_per_s: float
+    state_sha256: str | None = None  # of this rank's trained models (`distributed.state_sha256`), same on all ranks
 
 
 def device_name(device: torch.device) -> str:
@@ -107,8 +116,11 @@ class Iteration:
 
 
 def build(spec: TrainSpec) -> tuple[LocomotionEnv, PPO, dict]:
-    """The env, rsl-rl's PPO (actor, critic, rollout storage, optimizer) and its configuration for a spec."""
-    env = build_env(spec)
+    """The env, rsl-rl's PPO (actor, critic, rollout storage, optimizer) and its configuration for a spec.
+
+    Under torchrun: this rank's env (`distributed.shard_run_spec`: num_envs / N, its device, seed + rank).
+    """
+    env = build_env(distributed.shard_run_spec(spec))
     cfg = rsl_rl_config(spec, env)
     with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both models in full
         alg = PPO.construct_algorithm(env.get_observations(), env, cfg, str(env.device))
@@ -153,8 +165,11 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     run_dir = spec.out_dir / spec.name
     if not resume and has_training_state(run_dir):
         raise UserError(f"{run_dir} already holds a training state: pass --resume, or another name")
+    distributed.init(distributed.rank_device(spec.sim))
+    world, main = distributed.world_size(), distributed.is_main()
+    distributed.shard_num_envs(spec.sim.num_envs)  # before anything is written
     run_dir.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(spec.seed)
+    torch.manual_seed(distributed.rank_seed(spec.seed))
     env, alg, cfg = build(spec)
     start_it = 0
     if resume and has_training_state(run_dir):
@@ -164,36 +179,57 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
             raise UserError(f"{run_dir} was trained with HMP {str(meta.get('hmp_sha256'))[:12]}, not "
                             f"{str(hmp_sha)[:12]} ({spec.policy.type} policy): resume with the same HMP")  # fmt: skip
         start_it, alg.learning_rate = meta["iteration"], meta["learning_rate"]
-    (run_dir / "spec.json").write_text(spec.model_dump_json(indent=2))
+    if world > 1:
+        alg.broadcast_parameters()  # rank 0's models (fresh or resumed) on every rank
+    if main:
+        (run_dir / "spec.json").write_text(spec.model_dump_json(indent=2))
 
     end_it = min(spec.iterations, start_it + iterations) if iterations else spec.iterations
     deadline = time.monotonic() + 60 * max_minutes if max_minutes else None
-    steps = cfg["num_steps_per_env"] * env.num_envs
+    steps = cfg["num_steps_per_env"] * env.num_envs * world  # all ranks' env steps an iteration
     set_curriculum = getattr(env.task, "set_curriculum", None)
     t0, it, total_steps = time.monotonic(), start_it, 0
-    log = _CsvLog(run_dir / LOG_FILE)
+    log = _CsvLog(run_dir / LOG_FILE) if main else None
     obs = env.get_observations()
     alg.train_mode()
-    with _progress(quiet) as progress:
+    with _progress(quiet or not main) as progress:
         task = progress.add_task("train", total=end_it, completed=start_it, info="")
-        while it < end_it and (deadline is None or time.monotonic() < deadline):
+        while it < end_it and not distributed.agree(deadline is not None and time.monotonic() >= deadline):
             if set_curriculum is not None:
                 set_curriculum(it)
-            r = ppo_iteration(alg, env, obs, cfg["num_steps_per_env"])
+            r = _over_ranks(ppo_iteration(alg, env, obs, cfg["num_steps_per_env"]))
             obs = r.obs
             it += 1
             total_steps += steps
-            row = _row(it, r, steps, alg, env)
-            log.write(row)
-            info = f"reward/step {row['reward']:.4f}  episode {row['episode_length_s']:.1f} s"
-            progress.update(task, completed=it, info=f"{info}  {row['steps_per_s']:,.0f} steps/s")
-            if it % spec.save_interval == 0 or it == end_it:
-                _save(run_dir, alg, it, env, spec)
-    if it % spec.save_interval != 0 and it != end_it:
+            if main:
+                row = _row(it, r, steps, alg, env)
+                log.write(row)
+                info = f"reward/step {row['reward']:.4f}  episode {row['episode_length_s']:.1f} s"
+                progress.update(task, completed=it, info=f"{info}  {row['steps_per_s']:,.0f} steps/s")
+                if it % spec.save_interval == 0 or it == end_it:
+                    _save(run_dir, alg, it, env, spec)
+    if main and it % spec.save_interval != 0 and it != end_it:
         _save(run_dir, alg, it, env, spec)
     wall = time.monotonic() - t0
+    digest = distributed.state_sha256({"actor": alg.actor, "critic": alg.critic})
+    distributed.check_same(digest, "actor and critic")  # also: the state on disk is complete before any rank goes on
     env.sim.close()
-    return ChunkSummary(run_dir, start_it, it, wall, total_steps / max(wall, 1e-9))
+    return ChunkSummary(run_dir, start_it, it, wall, total_steps / max(wall, 1e-9), digest)
+
+
+def _over_ranks(r: Iteration) -> Iteration:
+    """One iteration's statistics over all ranks: rewards averaged, episode logs of all ranks (on rank 0).
+
+    The identity for one process. Losses stay this rank's (they are means of this rank's minibatches).
+    """
+    if distributed.world_size() == 1:
+        return r
+    rewards = torch.tensor([r.last_reward, r.rollout_reward], dtype=torch.float64, device=r.obs.device)
+    distributed.all_reduce_mean_(rewards)  # on the group's device (CUDA under NCCL)
+    logs = [{k: float(v) for k, v in d.items()} for d in r.episode_logs]
+    gathered = distributed.gather_objects(logs)
+    all_logs = [d for rank_logs in gathered for d in rank_logs] if gathered is not None else logs
+    return Iteration(r.obs, float(rewards[0]), float(rewards[1]), all_logs, r.losses, r.collect_s, r.learn_s)
 
 
 def _hmp_sha256(env: LocomotionEnv) -> str | None:
@@ -211,8 +247,11 @@ def _save(run_dir: Path, alg: PPO, it: int, env: LocomotionEnv, spec: TrainSpec)
     Expert: `ExpertPolicy`; joint baseline: `JointPolicy`; code policy: `CodePolicy` with a copy of its HMP in
     `policy/hmp/` (see `hmpzoo.models.code_policy`).
     """
-    meta = {"iteration": it, "learning_rate": alg.learning_rate, "num_envs": env.num_envs,
+    world = distributed.world_size()
+    meta = {"iteration": it, "learning_rate": alg.learning_rate, "num_envs": env.num_envs * world,
             "device": device_name(torch.device(env.device))}  # fmt: skip
+    if world > 1:
+        meta["world_size"] = world
     if (sha := _hmp_sha256(env)) is not None:
         meta["hmp_sha256"] = sha
     save_training_state(run_dir, {"actor": alg.actor, "critic": alg.critic}, alg.optimizer, meta)
