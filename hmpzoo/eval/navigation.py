@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import torch
 
+from hmpzoo import distributed
 from hmpzoo.envs.config import NoiseSpec, RandomizationSpec
 from hmpzoo.envs.env import LocomotionEnv
 from hmpzoo.eval import metrics as M
@@ -33,9 +34,12 @@ from hmpzoo.tasks.navigation import NavigationTask, NavigationTaskSpec, Scripted
 
 
 def task_for(protocol: ProtocolSpec, num_envs: int) -> NavigationTask:
-    """The navigation task with the protocol's goal sequences assigned round robin to `num_envs` rollouts."""
+    """The navigation task with the protocol's goal sequences assigned round robin to `num_envs` rollouts.
+
+    Assignment is by global env index, so a sharded run (torchrun) gives each rollout the same sequence.
+    """
     nav = protocol.navigation
-    assignment = torch.arange(num_envs) % len(nav.sequences)
+    assignment = (torch.arange(num_envs) + distributed.env_offset(num_envs)) % len(nav.sequences)
     goals = ScriptedGoals([s.goals() for s in nav.sequences], assignment, repeat=nav.repeat)
     spec = NavigationTaskSpec(episode_length_s=protocol.duration_s + 1.0, reach_radius_m=nav.reach_radius_m,
                               goal_timeout_s=None)  # fmt: skip
