@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import pytest
 import torch
-from task_fakes import fake_env
 
-from hmpzoo.assets import g1
 from hmpzoo.assets.config import RobotSpec
-from hmpzoo.assets.robot import Robot
+from hmpzoo.envs.config import NoiseSpec, RandomizationSpec
+from hmpzoo.envs.env import LocomotionEnv
+from hmpzoo.sim import make_sim
+from hmpzoo.sim.base import Sim
 from hmpzoo.sim.config import SimSpec
 from hmpzoo.tasks.navigation import (
     GoalRingSpec,
@@ -27,8 +29,10 @@ from hmpzoo.utils.quat import from_rpy
 
 
 @pytest.fixture(scope="module")
-def robot() -> Robot:
-    return Robot.build(RobotSpec(), SimSpec())
+def sim() -> Iterator[Sim]:
+    s = make_sim(RobotSpec(), SimSpec(num_envs=3, threads=1))
+    yield s
+    s.close()
 
 
 def test_goal_in_heading_frame_ignores_tilt() -> None:
@@ -87,23 +91,25 @@ def test_scripted_goals_walk_repeat_and_exhaust() -> None:
         ScriptedGoals(seqs, torch.tensor([2]), repeat=True)
 
 
-def test_task_progress_arrival_and_new_goal(robot: Robot) -> None:
+def test_task_progress_arrival_and_new_goal(sim: Sim) -> None:
     spec = NavigationTaskSpec(goals=GoalRingSpec(min_radius_m=2.0, max_radius_m=3.0), goal_timeout_s=1.0)
-    env = fake_env(robot, 3)
     task = NavigationTask(spec)
-    task.bind(env)
-    qpos, qvel = task.reset(torch.arange(3))
+    env = LocomotionEnv(sim, task, RandomizationSpec(enabled=False), NoiseSpec(enabled=False))  # binds the task
+    ids = torch.arange(3)
+    qpos, qvel = task.reset(ids)
     assert qpos.shape == (3, 36) and qvel.shape == (3, 35)
+    sim.reset(ids, qpos, qvel)  # the start state, applied as the env does
     d0 = task.goal_w.norm(dim=-1)  # the robot starts at the origin
     assert ((d0 >= 2.0 - 1e-5) & (d0 <= 3.0 + 1e-5)).all()
     cmd = task.observations(torch.zeros(3, 93), torch.zeros(3, 93))["command"]
     assert cmd.shape == (3, 3) and cmd[:, 2].tolist() == pytest.approx(d0.tolist(), abs=1e-5)
 
     old_goal = task.goal_w.clone()
-    sim = env.sim
-    sim.qpos[0, :2] = old_goal[0] * 0.9  # env 0 within 0.5 m: reached
-    sim.qpos[1, :2] = old_goal[1] * (0.01 / d0[1])  # env 1 1 cm closer: progress 0.5 m/s
-    sim.qpos[2, :2] = -old_goal[2] * 0.001  # env 2 a little farther away
+    q = sim.qpos.clone()
+    q[0, :2] = old_goal[0] * 0.9  # env 0 within 0.5 m: reached
+    q[1, :2] = old_goal[1] * (0.01 / d0[1])  # env 1 1 cm closer: progress 0.5 m/s
+    q[2, :2] = -old_goal[2] * 0.001  # env 2 a little farther away
+    sim.reset(ids, q, torch.zeros_like(sim.qvel))  # hand-set base positions, as if after a step
     task.advance()
     assert task.last_reached.tolist() == [True, False, False] and task.goals_reached.tolist() == [1, 0, 0]
     assert not torch.equal(task.goal_w[0], old_goal[0]) and torch.equal(task.goal_w[1:], old_goal[1:])
@@ -118,7 +124,8 @@ def test_task_progress_arrival_and_new_goal(robot: Robot) -> None:
         task.advance()
     assert not torch.equal(task.goal_w[1:], old_goal[1:])
 
-    torso = robot.body_ids([g1.ANCHOR_BODY])[0]
-    sim.body_quat_w[2, torso] = torch.tensor([math.cos(0.7), math.sin(0.7), 0.0, 0.0])  # 80 deg roll
+    q = sim.qpos[2:].clone()
+    q[0, 3:7] = torch.tensor([math.cos(0.7), math.sin(0.7), 0.0, 0.0])  # base rolled 80 deg, the torso with it
+    sim.reset(torch.tensor([2]), q, torch.zeros(1, sim.qvel.shape[1]))
     assert task.terminated().tolist() == [False, False, True]
     assert task.last_lin_vel_w.shape == (3, 3) and task.rewards()["fall"][2] == spec.rewards.fall

@@ -3,18 +3,22 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
 import torch
-from task_fakes import fake_env
 
 from hmpzoo.assets import g1
 from hmpzoo.assets.config import RobotSpec
 from hmpzoo.assets.robot import Robot
+from hmpzoo.envs.config import NoiseSpec, RandomizationSpec
+from hmpzoo.envs.env import LocomotionEnv
 from hmpzoo.eval.metrics import tilt_rad
 from hmpzoo.motion.convert import RootTrajectory, to_clip
 from hmpzoo.motion.library import MotionLibrary
+from hmpzoo.sim import make_sim
+from hmpzoo.sim.base import Sim
 from hmpzoo.sim.config import SimSpec
 from hmpzoo.tasks.recovery import (
     FallenStarts,
@@ -35,6 +39,13 @@ from hmpzoo.utils.quat import from_rpy, rotate
 @pytest.fixture(scope="module")
 def robot() -> Robot:
     return Robot.build(RobotSpec(), SimSpec())
+
+
+@pytest.fixture(scope="module")
+def sim() -> Iterator[Sim]:
+    s = make_sim(RobotSpec(), SimSpec(num_envs=4, threads=1))
+    yield s
+    s.close()
 
 
 def _pitch(deg: list[float]) -> torch.Tensor:
@@ -121,31 +132,40 @@ def test_reference_fallen_frames_come_from_fall_clips_only(robot: Robot) -> None
     assert none.source == "lying"
 
 
-def test_task_kicks_on_schedule_and_never_terminates(robot: Robot) -> None:
+def test_task_kicks_on_schedule_and_never_terminates(sim: Sim) -> None:
     spec = RecoveryTaskSpec(
         fallen_start_share=1.0, first_kick_s=(0.1, 0.1), kick_interval_s=(0.2, 0.2), kick_choice="alternate",
         kicks=[KickSpec(axis="sagittal", speed_mps=5.0), KickSpec(axis="lateral", speed_mps=3.0)],
     )  # fmt: skip
-    env = fake_env(robot, 4)
     task = RecoveryTask(spec)
-    task.bind(env)
-    qpos, _ = task.reset(torch.arange(4))
+    env = LocomotionEnv(sim, task, RandomizationSpec(enabled=False), NoiseSpec(enabled=False))  # binds the task
+    ids = torch.arange(4)
+    qpos, qvel = task.reset(ids)
     assert task.started_fallen.all() and (tilt_rad(quat_w=qpos[:, 3:7]) > math.radians(80)).all()
-    kicked_at = []
-    for step in range(1, 31):
+    sim.reset(ids, qpos, qvel)  # the start state, applied as the env does
+    kicked_at, kicks = [], []
+    for step in range(1, 31):  # no physics step in between: the base velocity changes by the kicks alone
+        before = sim.qvel.clone()
         task.advance()
+        change = sim.qvel - before
         if task.last_kicked.any():
             assert task.last_kicked.all()
             kicked_at.append(step)
+            kicks.append(change)
+        else:
+            assert (change == 0).all()
     assert kicked_at == [5, 15, 25]  # 0.1 s, then every 0.2 s, at 50 Hz
-    sizes = [dv[:, :2].norm(dim=-1) for _, dv in env.sim.kicks]
+    assert task.kick_count.tolist() == [3] * 4
+    assert all((dv[:, 2:] == 0).all() for dv in kicks)  # horizontal base kicks: nothing else moves
+    sizes = [dv[:, :2].norm(dim=-1) for dv in kicks]
     assert [s.tolist() for s in sizes] == [pytest.approx([5.0] * 4), pytest.approx([3.0] * 4),
                                            pytest.approx([5.0] * 4)]  # fmt: skip
     assert (task.command.abs() <= torch.tensor([3.0, 1.0, 3.0])).all()
 
-    torso = robot.body_ids([g1.ANCHOR_BODY])[0]
-    env.sim.body_quat_w[1, torso] = _pitch([80.0])[0]
-    env.sim.qpos[2, 2] = 0.3  # low pelvis: not upright, not fallen
+    q = task.nominal.repeat(4, 1)  # hand-set poses, standing unless changed; the velocities of the kicks
+    q[1, 3:7] = _pitch([80.0])[0]  # base pitched 80 deg, the torso with it
+    q[2, 2] = 0.3  # low pelvis: not upright, not fallen
+    sim.reset(ids, q, sim.qvel.clone())
     done = task.terminated()
     assert not done.any()
     assert task.last_fallen.tolist() == [False, True, False, False]
