@@ -72,7 +72,8 @@ class JointPositionAction:
         self.scale = torch.tensor(g1.ACTION_SCALE, device=device)
 
     def targets(self, actions: Tensor, env: LocomotionEnv) -> Tensor:
-        env.joint_action = actions
+        # a copy: resets zero env.joint_action in place, and `actions` is the tensor PPO stores afterwards
+        env.joint_action = actions.clone()
         return self.nominal + self.scale * actions
 
     def reset(self, env_ids: Tensor) -> None:
