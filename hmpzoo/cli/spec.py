@@ -9,7 +9,7 @@ import typer
 from rich.console import Console
 
 from hmpzoo.cli.errors import UserError
-from hmpzoo.specs.kinds import SPEC_KINDS, load_any
+from hmpzoo.specs.kinds import SPEC_KINDS, load_any, spec_class
 
 app = typer.Typer(help="Validate specs and print their JSON Schema.", no_args_is_help=True)
 
@@ -34,4 +34,4 @@ def schema_cmd(kind: str = typer.Option("run", "--kind", help=f"one of: {', '.jo
     """Print the JSON Schema of a spec kind (for editors and validators)."""
     if kind not in SPEC_KINDS:
         raise UserError(f"unknown spec kind {kind!r} (expected one of: {', '.join(SPEC_KINDS)})")
-    print(json.dumps(SPEC_KINDS[kind].model_json_schema(), indent=2))
+    print(json.dumps(spec_class(kind).model_json_schema(), indent=2))

@@ -2,25 +2,27 @@
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 
-from hmpzoo.eval.config import EvalSpec
-from hmpzoo.eval.protocol import ProtocolSpec
-from hmpzoo.motion.config import MotionSetSpec
 from hmpzoo.specs.base import Spec
 from hmpzoo.specs.loader import SpecError, read_spec, validate
-from hmpzoo.specs.run import RunSpec
-from hmpzoo.train.config import TrainSpec
-from hmpzoo.train.distill_config import DistillSpec
 
-SPEC_KINDS: dict[str, type[Spec]] = {
-    "run": RunSpec,
-    "protocol": ProtocolSpec,
-    "motion_set": MotionSetSpec,
-    "train": TrainSpec,
-    "eval": EvalSpec,
-    "distill": DistillSpec,
+# kind -> "module:Class", imported when a file of that kind is read (keeps `hmpzoo --help` light)
+SPEC_KINDS: dict[str, str] = {
+    "run": "hmpzoo.specs.run:RunSpec",
+    "protocol": "hmpzoo.eval.protocol:ProtocolSpec",
+    "motion_set": "hmpzoo.motion.config:MotionSetSpec",
+    "train": "hmpzoo.train.config:TrainSpec",
+    "eval": "hmpzoo.eval.config:EvalSpec",
+    "distill": "hmpzoo.train.distill_config:DistillSpec",
 }
+
+
+def spec_class(kind: str) -> type[Spec]:
+    """The pydantic model of a spec kind."""
+    module, _, name = SPEC_KINDS[kind].partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 def load_any(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Spec:
@@ -34,4 +36,4 @@ def load_any(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> S
     if kind not in SPEC_KINDS:
         f, line = locs.get(("kind",), (str(path), 0))
         raise SpecError(f"{f}:{line}: kind: unknown spec kind {kind!r} (expected one of: {', '.join(SPEC_KINDS)})")
-    return validate(SPEC_KINDS[kind], data, locs, str(path))
+    return validate(spec_class(kind), data, locs, str(path))
