@@ -28,13 +28,13 @@ from typing import Literal
 
 import torch
 from pydantic import Field, PositiveInt
-from rsl_rl.models import MLPModel
 from rsl_rl.modules import EmpiricalNormalization
 from tensordict import TensorDict
 from torch import Tensor, nn
 
 from hmpzoo.envs.hmp_action import HMPAction
 from hmpzoo.models.distributions import MASKED_INDEX, StoredParams
+from hmpzoo.models.group_actor import GroupActor
 from hmpzoo.models.history import mlp
 from hmpzoo.models.hmp import HMP
 from hmpzoo.specs.base import Spec
@@ -68,7 +68,7 @@ class _Frozen:
         self.module = module
 
 
-class CodeActor(MLPModel):
+class CodeActor(GroupActor):
     """rsl-rl actor over groups `proprio` (N, 93), `history` (N, H, 93), `command` (N, C) -> logits (N, M, K).
 
     ``distribution_cfg`` must name the multi-categorical distribution with the HMP's K codes; ``output_dim``
@@ -110,15 +110,6 @@ class CodeActor(MLPModel):
         if "_hmp" in self.__dict__:
             self._hmp.module._apply(fn, recurse)
         return self
-
-    def _get_obs_dim(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str) -> tuple[list[str], int]:
-        groups = obs_groups[obs_set]
-        if groups != ["proprio", "history", "command"]:
-            raise ValueError(f"the code policy reads groups [proprio, history, command], not {groups}")
-        return groups, obs["proprio"].shape[-1] + obs["command"].shape[-1]
-
-    def _get_latent_dim(self) -> int:
-        return self.p_dim + self.eta_dim + self.c_dim
 
     def eta(self, history: Tensor) -> Tensor:
         """(N, H, 93) -> (N, de) from the frozen encoder, without gradient."""

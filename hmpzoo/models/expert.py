@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import torch
 from pydantic import Field
-from rsl_rl.models import MLPModel
 from rsl_rl.modules import EmpiricalNormalization
 from tensordict import TensorDict
 from torch import Tensor, nn
 
 from hmpzoo.assets import g1
+from hmpzoo.models.group_actor import GroupActor
 from hmpzoo.models.history import HistoryEncoder, HistoryEncoderSpec, mlp
 from hmpzoo.specs.base import Spec
 
@@ -30,7 +30,7 @@ class ExpertSpec(Spec):
     init_std: float = Field(1.0, gt=0)
 
 
-class ExpertActor(MLPModel):
+class ExpertActor(GroupActor):
     """rsl-rl actor over observation groups `proprio` (N, 93), `history` (N, H, 93), `command` (N, 64)."""
 
     def __init__(
@@ -45,22 +45,13 @@ class ExpertActor(MLPModel):
         distribution_cfg: dict | None = None,
     ) -> None:
         s = ExpertSpec.model_validate(spec or {})
-        self.p_dim, self.m_dim, self.eta_dim = obs["proprio"].shape[-1], obs["command"].shape[-1], s.history.out_dim
+        self.p_dim, self.c_dim, self.eta_dim = obs["proprio"].shape[-1], obs["command"].shape[-1], s.history.out_dim
         hidden = (*s.encoder_dims, s.latent_dim, *s.decoder_dims)
         super().__init__(obs, obs_groups, obs_set, output_dim, hidden, activation, False, distribution_cfg)
         self.obs_normalization = obs_normalization
         self.history_encoder = HistoryEncoder(self.p_dim, s.history)
         self.p_normalizer = EmpiricalNormalization(self.p_dim)
-        self.m_normalizer = EmpiricalNormalization(self.m_dim)
-
-    def _get_obs_dim(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str) -> tuple[list[str], int]:
-        groups = obs_groups[obs_set]
-        if groups != ["proprio", "history", "command"]:
-            raise ValueError(f"the expert actor reads groups [proprio, history, command], not {groups}")
-        return groups, obs["proprio"].shape[-1] + obs["command"].shape[-1]
-
-    def _get_latent_dim(self) -> int:
-        return self.p_dim + self.eta_dim + self.m_dim
+        self.m_normalizer = EmpiricalNormalization(self.c_dim)
 
     def get_latent(self, obs: TensorDict, masks: Tensor | None = None, hidden_state=None) -> Tensor:
         """(N, 93 + 128 + 64): normalized p_t, η_t, normalized m_t."""
@@ -123,7 +114,7 @@ class ExpertPolicy(nn.Module):
     @classmethod
     def from_actor(cls, actor: ExpertActor, spec: ExpertSpec, contract: dict) -> ExpertPolicy:
         """Copy the trained rsl-rl actor's weights and normalizer statistics."""
-        policy = cls(spec, actor.p_dim, actor.m_dim, actor.distribution.output_dim)
+        policy = cls(spec, actor.p_dim, actor.c_dim, actor.distribution.output_dim)
         policy.history_encoder.load_state_dict(actor.history_encoder.state_dict())
         policy.mlp.load_state_dict(actor.mlp.state_dict())
         with torch.no_grad():
