@@ -65,9 +65,6 @@ class ExpertActor(GroupActor):
             self.m_normalizer.update(obs["command"])
 
 
-MODEL_TYPE, FORMAT_VERSION = "expert", 1
-
-
 def deployment_contract(robot_hash: str, control_dt: float) -> dict:
     """What a controller must reproduce to run the policy: joints, gains, action map, rates."""
     return {
@@ -93,6 +90,7 @@ class ExpertPolicy(nn.Module):
     """
 
     EPS = 1e-2
+    MODEL_TYPE, FORMAT_VERSION, LABEL = "expert", 1, "expert"  # config.json identity; subclasses override
 
     def __init__(self, spec: ExpertSpec, obs_dim: int = 93, command_dim: int = 64, action_dim: int = 29) -> None:
         super().__init__()
@@ -127,8 +125,8 @@ class ExpertPolicy(nn.Module):
 
     def config(self) -> dict:
         return {
-            "model_type": MODEL_TYPE,
-            "format_version": FORMAT_VERSION,
+            "model_type": self.MODEL_TYPE,
+            "format_version": self.FORMAT_VERSION,
             "spec": self.spec.model_dump(mode="json"),
             "dims": {"obs": self.obs_dim, "command": self.command_dim, "action": self.action_dim},
             "contract": self.contract,
@@ -138,9 +136,9 @@ class ExpertPolicy(nn.Module):
     def from_config(cls, config: dict) -> ExpertPolicy:
         from hmpzoo.zoo.checkpoint import CheckpointError
 
-        if config.get("model_type") != MODEL_TYPE or config.get("format_version") != FORMAT_VERSION:
+        if config.get("model_type") != cls.MODEL_TYPE or config.get("format_version") != cls.FORMAT_VERSION:
             raise CheckpointError(
-                f"not an hmpzoo expert v{FORMAT_VERSION} (model_type {config.get('model_type')!r}, "
+                f"not an hmpzoo {cls.LABEL} v{cls.FORMAT_VERSION} (model_type {config.get('model_type')!r}, "
                 f"format_version {config.get('format_version')!r})"
             )
         d = config["dims"]

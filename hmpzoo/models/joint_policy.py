@@ -22,8 +22,6 @@ from hmpzoo.models.expert import ExpertPolicy, ExpertSpec
 from hmpzoo.models.history import HistoryEncoderSpec
 from hmpzoo.specs.base import Spec
 
-MODEL_TYPE, FORMAT_VERSION = "joint_policy", 1
-
 
 class JointPolicySpec(Spec):
     """The Gaussian joint-space baseline: MLP over (p, eta, c), eta from its own trained history encoder."""
@@ -43,19 +41,4 @@ class JointPolicySpec(Spec):
 class JointPolicy(ExpertPolicy):
     """The deployed joint-space baseline: a = MLP([p̄, H(p̄_hist), c̄]), mean action. Shapes as ``ExpertPolicy``."""
 
-    def config(self) -> dict:
-        return {**super().config(), "model_type": MODEL_TYPE, "format_version": FORMAT_VERSION}
-
-    @classmethod
-    def from_config(cls, config: dict) -> JointPolicy:
-        from hmpzoo.zoo.checkpoint import CheckpointError
-
-        if config.get("model_type") != MODEL_TYPE or config.get("format_version") != FORMAT_VERSION:
-            raise CheckpointError(
-                f"not an hmpzoo joint policy v{FORMAT_VERSION} (model_type {config.get('model_type')!r}, "
-                f"format_version {config.get('format_version')!r})"
-            )
-        d = config["dims"]
-        policy = cls(ExpertSpec.model_validate(config["spec"]), d["obs"], d["command"], d["action"])
-        policy.contract = config.get("contract", {})
-        return policy
+    MODEL_TYPE, FORMAT_VERSION, LABEL = "joint_policy", 1, "joint policy"
