@@ -164,6 +164,18 @@ def _bootstrap_p(dist: np.ndarray, null: float = 0.0) -> float:
     return float(min(1.0, 2.0 * min(below, above)))
 
 
+def _bootstrap_result(name: str, est: float, dist: np.ndarray, level: float, n: int) -> TestResult:
+    """A test result from a bootstrap distribution of the estimate: percentile CI and p-value of 0."""
+    lo, hi = _percentile(dist, level)
+    return TestResult(name, est, lo, hi, _bootstrap_p(dist), est, n)
+
+
+def _two_seeds(seed: int) -> tuple[int, int]:
+    """Two independent seeds derived from one (one bootstrap stream per unpaired sample)."""
+    sa, sb = np.random.SeedSequence(seed).spawn(2)
+    return int(sa.generate_state(1)[0]), int(sb.generate_state(1)[0])
+
+
 def paired_bootstrap(
     a,
     b,
@@ -180,8 +192,7 @@ def paired_bootstrap(
         p = 1.0 if est == 0.0 else (float("nan") if d.size == 1 else 0.0)
         return TestResult("paired bootstrap", est, est, est, p, est, int(d.size))
     dist = bootstrap((d,), lambda s: s.mean(1), n_resamples, seed)
-    lo, hi = _percentile(dist, level)
-    return TestResult("paired bootstrap", est, lo, hi, _bootstrap_p(dist), est, int(d.size))
+    return _bootstrap_result("paired bootstrap", est, dist, level, int(d.size))
 
 
 def paired_ratio_bootstrap(
@@ -207,8 +218,7 @@ def paired_ratio_bootstrap(
             return bn.sum(1) / bd.sum(1) - an.sum(1) / ad.sum(1)
 
     dist = bootstrap(arr, stat, n_resamples, seed)
-    lo, hi = _percentile(dist, level)
-    return TestResult("paired bootstrap (ratio)", est, lo, hi, _bootstrap_p(dist), est, n)
+    return _bootstrap_result("paired bootstrap (ratio)", est, dist, level, n)
 
 
 def _ranks(x: np.ndarray) -> np.ndarray:
@@ -390,12 +400,11 @@ def unpaired_bootstrap(
     if x.size == 0 or y.size == 0:
         return TestResult("bootstrap (unpaired)", *(float("nan"),) * 5, n)
     est = float(y.mean() - x.mean())
-    sa, sb = np.random.SeedSequence(seed).spawn(2)
-    da = bootstrap((x,), lambda s: s.mean(1), n_resamples, int(sa.generate_state(1)[0]))
-    db = bootstrap((y,), lambda s: s.mean(1), n_resamples, int(sb.generate_state(1)[0]))
+    seed_a, seed_b = _two_seeds(seed)
+    da = bootstrap((x,), lambda s: s.mean(1), n_resamples, seed_a)
+    db = bootstrap((y,), lambda s: s.mean(1), n_resamples, seed_b)
     dist = db - da
-    lo, hi = _percentile(dist, level)
-    return TestResult("bootstrap (unpaired)", est, lo, hi, _bootstrap_p(dist), est, n)
+    return _bootstrap_result("bootstrap (unpaired)", est, dist, level, n)
 
 
 def unpaired_ratio_bootstrap(
@@ -424,9 +433,8 @@ def unpaired_ratio_bootstrap(
         with np.errstate(invalid="ignore", divide="ignore"):
             return sn.sum(1) / sd.sum(1)
 
-    sa, sb = np.random.SeedSequence(seed).spawn(2)
-    da = bootstrap((an, ad), stat, n_resamples, int(sa.generate_state(1)[0]))
-    db = bootstrap((bn, bd), stat, n_resamples, int(sb.generate_state(1)[0]))
+    seed_a, seed_b = _two_seeds(seed)
+    da = bootstrap((an, ad), stat, n_resamples, seed_a)
+    db = bootstrap((bn, bd), stat, n_resamples, seed_b)
     dist = db - da
-    lo, hi = _percentile(dist, level)
-    return TestResult("bootstrap (unpaired ratio)", est, lo, hi, _bootstrap_p(dist), est, n)
+    return _bootstrap_result("bootstrap (unpaired ratio)", est, dist, level, n)
