@@ -25,7 +25,11 @@ from hmpzoo.tasks.observations import PROPRIO_DIM, History, add_noise, noise_sca
 
 
 class Task(Protocol):
-    """What a task adds to the env. Every method is batched over all envs or the given `env_ids`."""
+    """What a task adds to the env. Every method is batched over all envs or the given `env_ids`.
+
+    A task that keeps state a resumed training run needs (the tracking task's adaptive sampler) also has
+    `state_dict() -> dict[str, Tensor]` and `load_state_dict(state)`; the env saves it with the training state.
+    """
 
     episode_length_s: float
 
@@ -109,6 +113,7 @@ class LocomotionEnv:
         self.history = History(n, history_length, PROPRIO_DIM, self.device)
         self._noise_scale = noise_scale(noise, self.device)
         self._push_timer = torch.zeros(n, device=self.device)
+        self._timeout_offset = torch.zeros(n, dtype=torch.long, device=self.device)  # see desynchronize_timeouts
         # (N, 4) foot friction and torso COM offset (m, body frame): privileged critic input
         self.physics_params = torch.tensor([[g1.FOOT_FRICTION, 0.0, 0.0, 0.0]], device=self.device).repeat(n, 1)
         self._episode_sums: dict[str, Tensor] = {}
@@ -133,7 +138,7 @@ class LocomotionEnv:
         for k, v in terms.items():
             self._episode_sums[k] = self._episode_sums.get(k, torch.zeros_like(v)) + v
         terminated = self.task.terminated() | self.sim.nan_reset
-        truncated = self.task.truncated() | (self.episode_length_buf >= self.max_episode_length)
+        truncated = self.task.truncated() | (self.episode_length_buf + self._timeout_offset >= self.max_episode_length)
         done = terminated | truncated
         extras: dict = {"time_outs": truncated & ~terminated, "log": {}}
         done_ids = done.nonzero().squeeze(-1)
@@ -144,12 +149,35 @@ class LocomotionEnv:
         self._obs = self._observe()
         return self._obs, reward, done, extras
 
+    def desynchronize_timeouts(self) -> None:
+        """Spread the envs' first time-outs over the episode length (rsl-rl's init_at_random_ep_len).
+
+        Envs built together would otherwise all time out on the same step, episode after episode. Only the
+        time limit of each env's current episode moves; its length and reward bookkeeping stay true.
+        """
+        high = self.max_episode_length
+        self._timeout_offset = torch.randint(high, (self.num_envs,), generator=self.generator, device=self.device)
+
+    # --- training state --------------------------------------------------------------
+    def state_dict(self) -> dict[str, Tensor]:
+        """What a resumed training run carries over: the task's state as `task.<name>` (empty if it keeps none)."""
+        task_state = getattr(self.task, "state_dict", None)
+        return {f"task.{k}": v for k, v in (task_state() if task_state else {}).items()}
+
+    def load_state_dict(self, state: dict[str, Tensor], strict: bool = True) -> None:
+        own = self.state_dict()
+        if strict and set(state) != set(own):
+            raise KeyError(f"env state: saved {sorted(state)}, this env keeps {sorted(own)}")
+        if own:
+            self.task.load_state_dict({k.removeprefix("task."): v.to(self.device) for k, v in state.items()})
+
     # --- internals -----------------------------------------------------------------
     def _reset_envs(self, env_ids: Tensor) -> None:
         qpos, qvel = self.task.reset(env_ids)
         self._randomize(env_ids)
         self.sim.reset(env_ids, qpos, qvel)
         self.episode_length_buf[env_ids] = 0
+        self._timeout_offset[env_ids] = 0
         self.joint_action[env_ids] = 0.0
         self.prev_joint_action[env_ids] = 0.0
         self.history.reset(env_ids)

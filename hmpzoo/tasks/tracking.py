@@ -122,6 +122,18 @@ class TrackingTask:
         self._ref = None
         return self.lib.rsi(clip, frame, generator=self.env.generator)
 
+    def state_dict(self) -> dict[str, Tensor]:
+        """What a resumed training run carries over: the adaptive sampler's failure EMA per bin (B,)."""
+        return {"bin_failure_ema": self.lib.sampler.ema}
+
+    def load_state_dict(self, state: dict[str, Tensor]) -> None:
+        ema = self.lib.sampler.ema
+        saved = state["bin_failure_ema"]
+        if saved.shape != ema.shape:
+            raise ValueError(f"bin_failure_ema: saved shape {tuple(saved.shape)}, the motion set has "
+                             f"{tuple(ema.shape)} bins (another motion set?)")  # fmt: skip
+        ema.copy_(saved)
+
     def advance(self) -> None:
         self.frame = torch.minimum(self.frame + 1, self.lib.num_frames[self.clip] - 1)
         self._ref = None

@@ -23,11 +23,12 @@ def read_log(path: Path) -> dict[str, list[float]]:
 
 
 def plot_training_log(log_csv: Path, png: Path, title: str = "") -> Path:
-    """Four panels against the iteration: reward per step, episode length, reward terms, env steps/s."""
+    """Four panels against the iteration: reward per step (mean over the rollout), episode length, reward terms,
+    env steps/s."""
     c = read_log(log_csv)
     it = c["iteration"]
-    fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
-    ax[0, 0].plot(it, c["reward"])
+    fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True, layout="constrained")
+    ax[0, 0].plot(it, c.get("rollout_reward", c["reward"]))
     ax[0, 0].set_ylabel("mean reward / step")
     ax[0, 1].plot(it, c.get("episode_length_s", [math.nan] * len(it)))
     ax[0, 1].set_ylabel("episode length (s)")

@@ -55,7 +55,7 @@ from hmpzoo.tasks.tracking import TrackingTask
 from hmpzoo.train.distill_config import DistillSpec
 from hmpzoo.train.distill_loss import distill_loss_from_output, magnitude_weight
 from hmpzoo.train.ppo import ChunkSummary, _CsvLog, _progress, device_name
-from hmpzoo.train.state import has_training_state, load_training_state, save_training_state
+from hmpzoo.train.state import has_training_state, load_training_state, save_training_state, saved_iteration
 from hmpzoo.utils.files import atomic_write_bytes
 from hmpzoo.zoo.checkpoint import CONFIG_NAME, WEIGHTS_NAME
 from hmpzoo.zoo.refs import checkpoint_hashes, resolve
@@ -215,8 +215,11 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
         raise UserError(f"minibatches ({spec.minibatches}) must not exceed sim.num_envs ({spec.sim.num_envs}){each}")
     expert_folder = resolve(spec.expert)  # before anything is built or written
     run_dir.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(distributed.rank_seed(spec.seed))
-    env = build_env(spec)
+    start_it = saved_iteration(run_dir) if resume else 0
+    chunk = spec.model_copy(update={"seed": spec.seed + start_it})  # each chunk draws fresh random streams
+    torch.manual_seed(distributed.rank_seed(chunk.seed))
+    env = build_env(chunk)
+    env.desynchronize_timeouts()
     device = torch.device(env.device)
     expert, expert_sha = load_expert(spec, expert_folder, device)
     hmp = HMP(spec.hmp).to(device).train()
@@ -224,13 +227,10 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
         if isinstance(mod, (ResidualVQ, RunningNorm)):
             mod.synchronized = world > 1
     opt = torch.optim.Adam(hmp.parameters(), lr=spec.learning_rate)
-    start_it = 0
-    if resume and has_training_state(run_dir):
-        meta = load_training_state(run_dir, {"student": hmp}, opt)
+    if start_it > 0:
+        meta = load_training_state(run_dir, {"student": hmp, "env": env}, opt, optional=("env",))
         if meta.get("expert_sha256") != expert_sha[WEIGHTS_NAME]:
             raise UserError(f"{run_dir} was distilled from another expert than {spec.expert} (weights differ)")
-        start_it = meta["iteration"]
-        torch.manual_seed(distributed.rank_seed(spec.seed + start_it))  # a fresh stream for the new chunk
     distributed.broadcast_module_(hmp)  # rank 0's student (fresh or resumed) on every rank
     if main:
         (run_dir / "spec.json").write_text(spec.model_dump_json(indent=2))
@@ -289,7 +289,7 @@ def _save(run_dir: Path, hmp: HMP, opt: torch.optim.Optimizer, it: int, env: Loc
     meta = {"iteration": it, "learning_rate": spec.learning_rate, "num_envs": spec.sim.num_envs, "spec": spec.name,
             "expert": spec.expert, "expert_sha256": expert_sha[WEIGHTS_NAME],
             "device": device_name(torch.device(env.device))}  # fmt: skip
-    save_training_state(run_dir, {"student": hmp}, opt, meta)
+    save_training_state(run_dir, {"student": hmp, "env": env}, opt, meta)
     hmp.save_pretrained(run_dir / HMP_DIR)
     write_summary(run_dir, spec.converged_window)
 

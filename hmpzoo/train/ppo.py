@@ -41,7 +41,7 @@ from hmpzoo.models.code_policy import CodePolicy, actor_config
 from hmpzoo.models.expert import ExpertPolicy, deployment_contract
 from hmpzoo.models.joint_policy import JointPolicy
 from hmpzoo.train.config import TrainSpec
-from hmpzoo.train.state import has_training_state, load_training_state, save_training_state
+from hmpzoo.train.state import has_training_state, load_training_state, save_training_state, saved_iteration
 
 LOG_FILE, POLICY_DIR = "train_log.csv", "policy"
 
@@ -169,11 +169,12 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     world, main = distributed.world_size(), distributed.is_main()
     distributed.shard_num_envs(spec.sim.num_envs)  # before anything is written
     run_dir.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(distributed.rank_seed(spec.seed))
-    env, alg, cfg = build(spec)
-    start_it = 0
-    if resume and has_training_state(run_dir):
-        meta = load_training_state(run_dir, {"actor": alg.actor, "critic": alg.critic}, alg.optimizer)
+    start_it = saved_iteration(run_dir) if resume else 0
+    chunk = spec.model_copy(update={"seed": spec.seed + start_it})  # each chunk draws fresh random streams
+    torch.manual_seed(distributed.rank_seed(chunk.seed))
+    env, alg, cfg = build(chunk)
+    if start_it > 0:
+        meta = load_training_state(run_dir, _stateful(alg, env), alg.optimizer, optional=("env",))
         hmp_sha = _hmp_sha256(env)
         if meta.get("hmp_sha256") != hmp_sha:
             raise UserError(f"{run_dir} was trained with HMP {str(meta.get('hmp_sha256'))[:12]}, not "
@@ -190,6 +191,7 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     set_curriculum = getattr(env.task, "set_curriculum", None)
     t0, it, total_steps = time.monotonic(), start_it, 0
     log = _CsvLog(run_dir / LOG_FILE) if main else None
+    env.desynchronize_timeouts()
     obs = env.get_observations()
     alg.train_mode()
     with _progress(quiet or not main) as progress:
@@ -232,6 +234,11 @@ def _over_ranks(r: Iteration) -> Iteration:
     return Iteration(r.obs, float(rewards[0]), float(rewards[1]), all_logs, r.losses, r.collect_s, r.learn_s)
 
 
+def _stateful(alg: PPO, env: LocomotionEnv) -> dict:
+    """What the training state holds: actor, critic and the env's own state (the tracking sampler's EMA)."""
+    return {"actor": alg.actor, "critic": alg.critic, "env": env}
+
+
 def _hmp_sha256(env: LocomotionEnv) -> str | None:
     """sha256 of the HMP weights a code policy's env steps through (None for joint-space actions)."""
     if not isinstance(env.action, HMPAction) or env.action.folder is None:
@@ -254,7 +261,7 @@ def _save(run_dir: Path, alg: PPO, it: int, env: LocomotionEnv, spec: TrainSpec)
         meta["world_size"] = world
     if (sha := _hmp_sha256(env)) is not None:
         meta["hmp_sha256"] = sha
-    save_training_state(run_dir, {"actor": alg.actor, "critic": alg.critic}, alg.optimizer, meta)
+    save_training_state(run_dir, _stateful(alg, env), alg.optimizer, meta)
     p, actor = spec.policy, alg.get_policy()
     contract = deployment_contract(env.sim.robot.hash, env.dt)
     training = {"spec": spec.name, "task": spec.task.name, "policy": p.type, **meta}
@@ -308,8 +315,9 @@ def _row(it: int, r: Iteration, steps: int, alg: PPO, env: LocomotionEnv) -> dic
 
 
 class _CsvLog:
-    """Append rows to a CSV. A row with new columns (episode terms appear once episodes end) rewrites the
-    file with the wider header, earlier rows left blank there; a resumed run keeps the file's columns."""
+    """Append rows to a CSV, floats to 6 significant digits. A row with new columns (episode terms appear once
+    episodes end) rewrites the file with the wider header, earlier rows left blank there; a resumed run keeps the
+    file's columns."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -319,6 +327,7 @@ class _CsvLog:
                 self.fields = next(csv.reader(f), None)
 
     def write(self, row: dict) -> None:
+        row = {k: f"{v:.6g}" if isinstance(v, float) else v for k, v in row.items()}
         if self.fields is not None and not set(row) <= set(self.fields):
             with open(self.path, newline="") as f:
                 rows = list(csv.DictReader(f))

@@ -1,7 +1,8 @@
 """Training state on disk, safetensors only: models, optimizer, iteration. One state per run, overwritten.
 
 Files in the run folder:
-  training_state.safetensors   actor.* critic.* optim.<param index>.<exp_avg|exp_avg_sq|step>
+  training_state.safetensors   actor.* critic.* (or student.*), env.* (what the env must carry over, e.g. the
+                               adaptive motion sampler's failure EMA), optim.<param index>.<exp_avg|exp_avg_sq|step>
   training_state.json          iteration, learning rate, optimizer param groups, spec name
 Both are written to temporary names and renamed, so an interrupted save leaves the last one intact.
 """
@@ -11,11 +12,20 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Protocol
 
 import torch
 from safetensors.torch import load_file, save_file
 
 STATE_FILE, META_FILE = "training_state.safetensors", "training_state.json"
+
+
+class Stateful(Protocol):
+    """What a training state saves: an `nn.Module`, or anything with the same two methods (the env)."""
+
+    def state_dict(self) -> dict[str, torch.Tensor]: ...
+
+    def load_state_dict(self, state: dict[str, torch.Tensor], strict: bool = True) -> object: ...
 
 
 def optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], list[dict]]:
@@ -38,9 +48,9 @@ def load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor],
     opt.load_state_dict({"state": state, "param_groups": groups})
 
 
-def save_training_state(run_dir: Path, models: dict[str, torch.nn.Module], opt: torch.optim.Optimizer,
+def save_training_state(run_dir: Path, models: dict[str, Stateful], opt: torch.optim.Optimizer,
                         meta: dict) -> None:  # fmt: skip
-    """Write models' state dicts, the optimizer and `meta` (iteration, ...) atomically into run_dir."""
+    """Write the state dicts of `models`, the optimizer and `meta` (iteration, ...) atomically into run_dir."""
     run_dir.mkdir(parents=True, exist_ok=True)
     tensors = {f"{m}.{k}": v.detach().contiguous() for m, mod in models.items() for k, v in mod.state_dict().items()}
     opt_tensors, groups = optimizer_tensors(opt)
@@ -53,18 +63,35 @@ def save_training_state(run_dir: Path, models: dict[str, torch.nn.Module], opt: 
     os.replace(meta_tmp, run_dir / META_FILE)
 
 
-def load_training_state(run_dir: Path, models: dict[str, torch.nn.Module], opt: torch.optim.Optimizer) -> dict:
+def load_training_state(run_dir: Path, models: dict[str, Stateful], opt: torch.optim.Optimizer,
+                        optional: tuple[str, ...] = ()) -> dict:  # fmt: skip
     """Restore models and optimizer from run_dir (strict keys and shapes); returns the saved meta.
 
-    Tensors are read on the CPU and copied into the models' (and optimizer's) devices.
+    A name in `optional` that the state does not hold at all (a state written before it was saved) keeps its
+    fresh state; `meta["not_restored"]` lists those names. Tensors are read on the CPU and copied into the
+    models' (and optimizer's) devices.
     """
     meta = json.loads((run_dir / META_FILE).read_text())
     tensors = load_file(str(run_dir / STATE_FILE), device="cpu")
+    meta["not_restored"] = []
     for m, mod in models.items():
         prefix = f"{m}."
-        mod.load_state_dict({k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}, strict=True)
+        sd = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+        if not sd:
+            if m not in optional:
+                raise KeyError(f"{run_dir / STATE_FILE} holds no '{m}.*' tensors")
+            meta["not_restored"].append(m)
+            continue
+        mod.load_state_dict(sd, strict=True)
     load_optimizer(opt, tensors, meta.pop("param_groups"))
     return meta
+
+
+def saved_iteration(run_dir: Path) -> int:
+    """The iteration the run folder's training state was saved at (0 when there is none)."""
+    if not has_training_state(run_dir):
+        return 0
+    return int(json.loads((run_dir / META_FILE).read_text())["iteration"])
 
 
 def has_training_state(run_dir: Path) -> bool:

@@ -24,3 +24,24 @@ def test_reset_leaves_the_policys_actions_intact() -> None:
     assert torch.equal(actions, before)
     assert (env.joint_action == 0).all()  # the env's own copy was reset for the new episodes
     sim.close()
+
+
+def test_desynchronized_timeouts_move_only_the_first_time_limit() -> None:
+    """Each env's first episode ends `offset` steps early; episodes after a reset run the full length."""
+    n, steps = 6, 5  # episodes of 5 control steps
+    sim = make_sim(RobotSpec(), SimSpec(num_envs=n, threads=1))
+    task = VelocityTask(VelocityTaskSpec(episode_length_s=steps * 0.02, curriculum_iterations=0))
+    env = LocomotionEnv(sim, task, RandomizationSpec(enabled=False), NoiseSpec(enabled=False), seed=3)
+    env.desynchronize_timeouts()
+    offset = env._timeout_offset.clone()
+    assert offset.unique().numel() > 1 and (offset >= 0).all() and (offset < steps).all()
+    ends: list[list[int]] = [[] for _ in range(n)]
+    for t in range(1, 2 * steps + 1):
+        _, _, dones, extras = env.step(torch.zeros(n, 29))
+        assert (extras["time_outs"] == dones).all()  # standing still for 0.1 s: no falls
+        for i in dones.nonzero().squeeze(-1).tolist():
+            ends[i].append(t)
+    for i in range(n):
+        first = steps - int(offset[i])
+        assert ends[i][:2] == [first, first + steps], (i, ends[i])
+    sim.close()

@@ -7,11 +7,12 @@ from pathlib import Path
 
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from hmpzoo.specs.loader import load_spec
 from hmpzoo.train.config import TrainSpec
-from hmpzoo.train.ppo import LOG_FILE, train
-from hmpzoo.train.state import has_training_state
+from hmpzoo.train.ppo import LOG_FILE, _stateful, build, train
+from hmpzoo.train.state import STATE_FILE, has_training_state, load_training_state
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -33,6 +34,14 @@ def test_reward_rises_and_resume_continues(tmp_path: Path) -> None:
     rewards = [float(r["reward"]) for r in _rows(s.run_dir)]
     assert len(rewards) == 8 and all(map(torch.isfinite, torch.tensor(rewards)))
     assert sum(rewards[-3:]) / 3 > sum(rewards[:2]) / 2, rewards
+
+    # the adaptive sampler's failure EMA is part of the state, and a resumed env starts from it
+    saved = load_file(str(s.run_dir / STATE_FILE))["env.task.bin_failure_ema"]
+    assert saved.sum() > 0
+    env, alg, _ = build(_spec(tmp_path, 10))
+    load_training_state(s.run_dir, _stateful(alg, env), alg.optimizer)
+    assert torch.equal(env.task.lib.sampler.ema, saved)
+    env.sim.close()
 
     s2 = train(_spec(tmp_path, 10), resume=True, quiet=True)
     assert (s2.first_iteration, s2.last_iteration) == (8, 10)

@@ -95,7 +95,7 @@ def test_velocity_reward_rises_with_curriculum(velocity_run: Path) -> None:
     assert last - first > MIN_RISE["velocity"], (first, last)
     # the curriculum hook ran at the start of every iteration: level = iteration / curriculum_iterations
     levels = [float(r["curriculum_level"]) for r in rows]
-    assert levels == pytest.approx([i / 1500 for i in range(ITERATIONS)])
+    assert levels == pytest.approx([i / 1500 for i in range(ITERATIONS)], rel=1e-5)  # the CSV keeps 6 digits
     # the policy commits: mean stage perplexity (2 = uniform over K = 2) falls
     assert float(rows[-1]["action_std"]) < float(rows[0]["action_std"]) <= 2.0
 
@@ -113,7 +113,7 @@ def test_resume_continues_and_refuses_another_hmp(velocity_run: Path, hmp_dir: P
     assert (s.first_iteration, s.last_iteration) == (ITERATIONS, ITERATIONS + 2)
     rows = _rows(velocity_run)
     assert [int(r["iteration"]) for r in rows] == list(range(1, ITERATIONS + 3))
-    assert float(rows[-1]["curriculum_level"]) == pytest.approx((ITERATIONS + 1) / 1500)
+    assert float(rows[-1]["curriculum_level"]) == pytest.approx((ITERATIONS + 1) / 1500, rel=1e-5)
     other = tiny_hmp(tmp_path / "other", seed=1)
     with pytest.raises(UserError, match="resume with the same HMP"):
         train(_spec("velocity", out, other, ITERATIONS + 3), resume=True, quiet=True)
