@@ -22,6 +22,7 @@ from hmpzoo.assets import g1
 from hmpzoo.envs.config import NoiseSpec, RandomizationSpec
 from hmpzoo.sim.base import Sim
 from hmpzoo.tasks.observations import PROPRIO_DIM, History, add_noise, noise_scale, proprio_clean
+from hmpzoo.utils.tensors import uniform
 
 
 class Task(Protocol):
@@ -204,10 +205,8 @@ class LocomotionEnv:
         if ids.numel() == 0:
             return
         n = ids.numel()
-        lim = torch.tensor(
-            [p.lin_vel_xy, p.lin_vel_xy, p.lin_vel_z, p.ang_vel, p.ang_vel, p.ang_vel], device=self.device
-        )
-        self.sim.kick(ids, (2 * torch.rand(n, 6, generator=self.generator, device=self.device) - 1) * lim)
+        lim = (p.lin_vel_xy, p.lin_vel_xy, p.lin_vel_z, p.ang_vel, p.ang_vel, p.ang_vel)
+        self.sim.kick(ids, uniform(tuple(-x for x in lim), lim, n, self.generator, self.device))
         self._push_timer[ids] = self._uniform(n, *p.interval_s)
 
     def _observe(self) -> TensorDict:

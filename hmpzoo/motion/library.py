@@ -29,6 +29,7 @@ from hmpzoo.motion.config import MotionSamplingSpec, MotionSetSpec, ResetNoiseSp
 from hmpzoo.motion.sampling import BinSampler
 from hmpzoo.motion.sources import MotionSet, load_motion_set
 from hmpzoo.utils import quat as Q
+from hmpzoo.utils.tensors import uniform
 
 
 @dataclass(frozen=True)
@@ -214,9 +215,7 @@ class MotionLibrary:
             n, d = len(i), self.device
 
             def u(*ranges: tuple[float, float]) -> Tensor:
-                lo = torch.tensor([a for a, _ in ranges], device=d)
-                hi = torch.tensor([b for _, b in ranges], device=d)
-                return lo + (hi - lo) * torch.rand(n, len(ranges), device=d, generator=generator)
+                return uniform(tuple(a for a, _ in ranges), tuple(b for _, b in ranges), n, generator, d)
 
             pos = pos + u(noise.pos_x, noise.pos_y, noise.pos_z)
             rpy = u(noise.roll, noise.pitch, noise.yaw)

@@ -13,6 +13,7 @@ from hmpzoo.assets import g1
 from hmpzoo.envs.config import NoiseSpec
 from hmpzoo.sim.base import Sim
 from hmpzoo.utils.quat import projected_gravity
+from hmpzoo.utils.tensors import const
 
 PROPRIO_DIM = 3 + 3 + 3 * g1.NUM_JOINTS  # 93
 
@@ -20,7 +21,7 @@ PROPRIO_DIM = 3 + 3 + 3 * g1.NUM_JOINTS  # 93
 def proprio_clean(sim: Sim, last_action: Tensor) -> Tensor:
     """p_t without noise: (N, 93). last_action: (N, 29)."""
     base_quat = sim.qpos[:, 3:7]
-    nominal = torch.as_tensor(g1.NOMINAL_JOINT_POS, dtype=sim.qpos.dtype, device=sim.qpos.device)
+    nominal = const(tuple(g1.NOMINAL_JOINT_POS), sim.qpos.device, sim.qpos.dtype)
     return torch.cat(
         (sim.qvel[:, 3:6], projected_gravity(base_quat), sim.joint_pos - nominal, sim.joint_vel, last_action),
         -1,

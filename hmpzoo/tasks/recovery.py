@@ -48,6 +48,7 @@ from hmpzoo.eval.metrics import is_fallen, is_upright, tilt_rad
 from hmpzoo.specs.base import Spec
 from hmpzoo.tasks.velocity import CommandRange, base_velocity, track_ang_vel, track_lin_vel
 from hmpzoo.utils.quat import from_rpy, multiply, rotate_inverse, yaw
+from hmpzoo.utils.tensors import uniform
 
 if TYPE_CHECKING:
     from hmpzoo.assets.robot import Robot
@@ -140,9 +141,7 @@ def upright_reward(torso_tilt_rad: Tensor, base_height_m: Tensor, nominal_height
 def sample_commands(r: CommandRange, n: int, standing_share: float, generator: torch.Generator | None,
                     device: torch.device | str) -> Tensor:  # fmt: skip
     """(n, 3) [vx*, vy*, wz*] uniform in the range; a share `standing_share` set to exactly zero."""
-    lo = torch.tensor([r.vx[0], r.vy[0], r.wz[0]], device=device)
-    hi = torch.tensor([r.vx[1], r.vy[1], r.wz[1]], device=device)
-    c = lo + (hi - lo) * torch.rand(n, 3, generator=generator, device=device)
+    c = uniform((r.vx[0], r.vy[0], r.wz[0]), (r.vx[1], r.vy[1], r.wz[1]), n, generator, device)
     if standing_share > 0:
         c[torch.rand(n, generator=generator, device=device) < standing_share] = 0.0
     return c

@@ -18,6 +18,7 @@ from hmpzoo.assets import g1
 from hmpzoo.eval.metrics import is_fallen, tilt_rad
 from hmpzoo.specs.base import Spec
 from hmpzoo.utils.quat import projected_gravity, rotate_inverse
+from hmpzoo.utils.tensors import uniform
 
 if TYPE_CHECKING:
     from hmpzoo.envs.env import LocomotionEnv
@@ -102,9 +103,7 @@ class VelocityTask:
 
     def resample(self, env_ids: Tensor) -> None:
         r, g, n = self.command_range(), self.env.generator, env_ids.numel()
-        lo = torch.tensor([r.vx[0], r.vy[0], r.wz[0]], device=self.env.device)
-        hi = torch.tensor([r.vx[1], r.vy[1], r.wz[1]], device=self.env.device)
-        command = lo + (hi - lo) * torch.rand(n, 3, generator=g, device=self.env.device)
+        command = uniform((r.vx[0], r.vy[0], r.wz[0]), (r.vx[1], r.vy[1], r.wz[1]), n, g, self.env.device)
         if self.spec.standing_share > 0:
             stand = torch.rand(n, generator=g, device=self.env.device) < self.spec.standing_share
             command[stand] = 0.0
