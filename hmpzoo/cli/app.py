@@ -6,7 +6,7 @@ import sys
 
 import typer
 
-from hmpzoo.cli import assets, eval, leaderboard, motion, sim, spec, train, zoo
+from hmpzoo.cli import assets, deploy, eval, leaderboard, motion, sim, spec, train, zoo
 from hmpzoo.cli.errors import UserError, run_guarded
 
 app = typer.Typer(
@@ -25,6 +25,7 @@ app.add_typer(eval.app, name="eval")
 app.add_typer(zoo.app, name="zoo")
 app.add_typer(leaderboard.app, name="leaderboard")
 app.command("submit")(leaderboard.submit_cmd)
+app.add_typer(deploy.app, name="deploy")
 
 
 def main(argv: list[str] | None = None) -> None:

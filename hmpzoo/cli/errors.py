@@ -6,39 +6,55 @@ import sys
 
 import typer
 
-from hmpzoo.assets.wheels import AssetError
-from hmpzoo.specs.loader import SpecError
-
 
 class UserError(RuntimeError):
     """Something the user can fix: str() is the whole message."""
 
 
-USER_ERRORS: tuple[type[BaseException], ...] = (UserError, SpecError, AssetError)
+# The error types that are the user's to fix: classes, or "module:Class" names, which keep the CLI's
+# start light (`hmpzoo --help` imports no subsystem). A name counts once its module is imported:
+# an exception of a class whose module was never imported cannot have been raised.
+_USER_ERRORS: list[type[BaseException] | str] = [
+    UserError,
+    "hmpzoo.specs.loader:SpecError",
+    "hmpzoo.assets.wheels:AssetError",
+]
 
 
-def register(*errors: type[BaseException]) -> None:
-    """Let a subsystem declare its own user-facing error types."""
-    global USER_ERRORS
-    USER_ERRORS = (*USER_ERRORS, *errors)
+def register(*errors: type[BaseException] | str) -> None:
+    """Let a subsystem declare its own user-facing error types (a class, or "module:Class" to import none)."""
+    _USER_ERRORS.extend(errors)
+
+
+def user_errors() -> tuple[type[BaseException], ...]:
+    """The registered error types whose modules are loaded now."""
+    found: list[type[BaseException]] = []
+    for e in _USER_ERRORS:
+        if isinstance(e, str):
+            module, _, name = e.partition(":")
+            e = getattr(sys.modules.get(module), name, None)
+            if e is None:
+                continue
+        found.append(e)
+    return tuple(found)
 
 
 def run_guarded(app: typer.Typer, argv: list[str] | None = None) -> int:
     """Run the typer app; user errors print `error: ...` and give exit code 2."""
     try:
         app(args=argv, prog_name="hmpzoo", standalone_mode=False)
-    except USER_ERRORS as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except typer.Exit as e:
-        return e.exit_code
-    except typer.Abort:
-        print("aborted", file=sys.stderr)
-        return 130
-    except Exception as e:  # click usage errors
+    except BaseException as e:
+        if isinstance(e, user_errors()):
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if isinstance(e, typer.Exit):
+            return e.exit_code
+        if isinstance(e, typer.Abort):
+            print("aborted", file=sys.stderr)
+            return 130
         import click
 
-        if isinstance(e, click.ClickException):
+        if isinstance(e, click.ClickException):  # click usage errors
             e.show()
             return 2
         raise

@@ -8,10 +8,8 @@ import typer
 from rich.console import Console
 
 from hmpzoo.cli.errors import register
-from hmpzoo.eval.report import comparison_table
-from hmpzoo.eval.results import ResultError, compare_results, read_result
 
-register(ResultError)
+register("hmpzoo.eval.results:ResultError")
 
 
 def compare_cmd(
@@ -24,6 +22,9 @@ def compare_cmd(
     seed): then a paired bootstrap CI and a Wilcoxon signed-rank p-value; else
     an unpaired bootstrap CI and Welch's t-test.
     """
+    from hmpzoo.eval.report import comparison_table
+    from hmpzoo.eval.results import ResultError, compare_results, read_result
+
     ra, rb = read_result(a), read_result(b)
     comparisons, warnings = compare_results(ra, rb)
     console = Console()

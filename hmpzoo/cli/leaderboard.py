@@ -8,11 +8,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from hmpzoo.cli.errors import register
-from hmpzoo.eval.results import ResultError
-from hmpzoo.zoo.manifest import ZooError
+from hmpzoo.cli.errors import UserError, register
 
-register(ZooError, ResultError)
+register("hmpzoo.zoo.manifest:ZooError", "hmpzoo.eval.results:ResultError")
 
 app = typer.Typer(help="Leaderboards: ranked results with confidence intervals, re-verifiable.", no_args_is_help=True)
 
@@ -102,7 +100,6 @@ def render_cmd() -> None:
 @app.command("check")
 def check_cmd() -> None:
     """Validate every committed board and entry, and that the READMEs are current (CI runs this)."""
-    from hmpzoo.cli.errors import UserError
     from hmpzoo.leaderboard.board import check_all, leaderboards_dir
 
     n, errors, warnings = check_all()

@@ -3,32 +3,36 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from hmpzoo.assets.config import RobotSpec
-from hmpzoo.assets.robot import Robot
 from hmpzoo.cli.errors import UserError, register
-from hmpzoo.motion import convert, formats
-from hmpzoo.motion.clip import Clip, MotionError
-from hmpzoo.motion.sources import MotionSet, load_motion_set, load_motion_set_spec, motion_cache_dir
-from hmpzoo.sim.config import SimSpec
 
-register(MotionError)
+if TYPE_CHECKING:  # mujoco and the motion pipeline load when a command runs, not for `hmpzoo --help`
+    from hmpzoo.assets.robot import Robot
+    from hmpzoo.motion.sources import MotionSet
+
+register("hmpzoo.motion.clip:MotionError")
 app = typer.Typer(help="Motion sets: convert clips to 50 Hz, show what a set holds, fetch it ahead.",
                   no_args_is_help=True)  # fmt: skip
 _SPEC_EXT = (".yaml", ".yml")
 
 
 def _robot() -> Robot:
+    from hmpzoo.assets.config import RobotSpec
+    from hmpzoo.assets.robot import Robot
+    from hmpzoo.sim.config import SimSpec
+
     return Robot.build(RobotSpec(), SimSpec())
 
 
 def _load(spec_path: Path, overrides: list[str], console: Console, robot: Robot) -> MotionSet:
+    from hmpzoo.motion.sources import load_motion_set, load_motion_set_spec
+
     spec = load_motion_set_spec(spec_path, overrides)
     with Progress(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -60,6 +64,8 @@ def convert_cmd(
     set_: list[str] = typer.Option([], "--set", help="spec override: dotted.key=value (repeatable)"),
 ) -> None:
     """Convert clips to the robot's full state at 50 Hz (lerp/slerp, MuJoCo FK, finite differences)."""
+    from hmpzoo.motion import convert, formats
+
     console = Console(stderr=True)
     robot = _robot()
     if source.suffix in _SPEC_EXT:
@@ -92,6 +98,8 @@ def convert_cmd(
 
 def info_table(ms: MotionSet) -> Table:
     """Per clip: frames, duration, mean/max planar base speed, weight and sampling share; totals last."""
+    import numpy as np
+
     spec = ms.spec
     syn = " — SYNTHETIC (not motion capture)" if ms.synthetic else ""
     t = Table(title=f"motion set {spec.name}: {len(ms.clips)} clips at {spec.fps:g} Hz{syn}",
@@ -135,10 +143,12 @@ def fetch_cmd(
     set_: list[str] = typer.Option([], "--set", help="spec override: dotted.key=value (repeatable)"),
 ) -> None:
     """Download a motion set's files and convert them into the cache ahead of training."""
+    from hmpzoo.motion.sources import motion_cache_dir
+
     console = Console(stderr=True)
     robot = _robot()
     ms = _load(spec, set_, console, robot)
     console.print(f"[green]ok[/] {len(ms.clips)} clips of {ms.spec.name} in {motion_cache_dir(robot)}")
 
 
-__all__ = ["Clip", "app", "info_table"]
+__all__ = ["app", "info_table"]

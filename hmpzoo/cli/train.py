@@ -11,9 +11,6 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from hmpzoo.specs.loader import load_spec, read_spec
-from hmpzoo.train.config import TrainSpec
-
 
 def train_cmd(
     spec_file: Path = typer.Argument(..., help="a train or distill spec (specs/train/*.yaml)"),
@@ -25,15 +22,16 @@ def train_cmd(
 ) -> None:
     """Train a policy from a spec; the run folder holds the training state, a CSV log and the spec."""
     from hmpzoo import distributed
+    from hmpzoo.specs.loader import load_spec, read_spec
 
     kind = read_spec(spec_file, set_)[0].get("kind", "train")
     if kind == "distill":  # phase 2: the HMP distilled from an expert
         from hmpzoo.train.distill import distill as run
         from hmpzoo.train.distill_config import DistillSpec as kind_spec
     else:
+        from hmpzoo.train.config import TrainSpec as kind_spec
         from hmpzoo.train.ppo import train as run
 
-        kind_spec = TrainSpec
     spec = load_spec(kind_spec, spec_file, set_)
     with distributed.session(distributed.rank_device(spec.sim)) as ranks:
         s = run(spec, resume=resume, max_minutes=max_minutes, iterations=iterations, quiet=quiet)

@@ -9,10 +9,8 @@ from rich.console import Console
 from rich.table import Table
 
 from hmpzoo.cli.errors import register
-from hmpzoo.zoo.checkpoint import CheckpointError
-from hmpzoo.zoo.manifest import ZooError
 
-register(ZooError, CheckpointError)
+register("hmpzoo.zoo.manifest:ZooError", "hmpzoo.zoo.checkpoint:CheckpointError")
 
 app = typer.Typer(help="Published checkpoints: list, show, pull (pinned, sha256-checked), push.", no_args_is_help=True)
 
@@ -61,7 +59,7 @@ def show_cmd(zoo_id: str = typer.Argument(..., help="zoo id")) -> None:
 
 @app.command("pull")
 def pull_cmd(
-    zoo_id: str = typer.Argument(..., help="zoo id, or hf://org/repo@<commit>[/path]"),
+    zoo_id: str = typer.Argument(..., help="zoo id, or hf://org/repo@<commit> (optionally /path)"),
     offline: bool = OFFLINE,
     endpoint: str = ENDPOINT,
     cache_dir: Path = CACHE,

@@ -1,0 +1,1 @@
+"""Deployment: ONNX export of saved policies (``hmpzoo.deploy.onnx``)."""
