@@ -185,15 +185,16 @@ class AdaptiveSamplingSpec(Spec):
     After each `update_failures`, ema_b <- (1 - alpha) ema_b + alpha * failures_b;
     the score of a bin is max(smoothed ema_b, uniform_ratio / num_bins), where the
     smoothing adds lambda^k * ema_{b+k} of the next `kernel_size` bins of the same
-    clip (a failure is usually caused a little earlier); the sampling probability
-    of a bin is ∝ base weight × score.
+    clip (a failure may be caused a little earlier); the sampling probability
+    of a bin is ∝ base weight × score. The default, no smoothing, is mjlab's
+    (its kernel of size 1 holds the bin itself).
     """
 
     enabled: bool = True
     bin_s: PositiveFloat = 1.0
     alpha: float = Field(0.001, gt=0, le=1)
     uniform_ratio: float = Field(0.1, gt=0)
-    kernel_size: int = Field(1, ge=0)
+    kernel_size: int = Field(0, ge=0, description="bins ahead added to a bin's score")
     kernel_lambda: float = Field(0.8, ge=0)
 
 

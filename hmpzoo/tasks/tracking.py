@@ -4,6 +4,12 @@ Rewards follow mjlab's tracking task, exp(-err / std^2) per term; the reference 
 re-anchored to the robot (heading and planar position of the anchor body) before
 body-level errors are taken, so that drift of the whole body is not punished
 twice. All functions are pure and batched over envs.
+
+Timing, as in mjlab: after the physics step the reference advances to frame f, the rewards
+score the robot against frame f, and the observations show frame f + 1 (clamped to the clip),
+the frame the next step is scored against: the policy sees its target, not the frame it just
+reached. `TASK_VERSION` counts changes of what the task computes; a training run refuses to
+resume across one.
 """
 
 from __future__ import annotations
@@ -18,11 +24,23 @@ from torch import Tensor
 from hmpzoo.assets import g1
 from hmpzoo.motion.config import MotionSamplingSpec
 from hmpzoo.specs.base import Spec
-from hmpzoo.utils.quat import angle_between, conjugate, multiply, projected_gravity, rotate, rotate_inverse, yaw_quat
+from hmpzoo.utils.quat import (
+    angle_between,
+    conjugate,
+    multiply,
+    projected_gravity,
+    rotate,
+    rotate_inverse,
+    to_6d,
+    yaw_quat,
+)
 
 if TYPE_CHECKING:
     from hmpzoo.envs.env import LocomotionEnv
     from hmpzoo.motion.library import MotionLibrary
+
+
+TASK_VERSION = 2  # 2: observations show the next scored frame; the critic sees the global torso drift
 
 
 class Term(Spec):
@@ -97,6 +115,8 @@ def joint_limit_violation(q: Tensor, limits: Tensor) -> Tensor:
 class TrackingTask:
     """Observations, rewards and terminations of motion tracking. Bound to one env."""
 
+    version = TASK_VERSION
+
     def __init__(self, spec: TrackingTaskSpec, library: MotionLibrary) -> None:
         self.spec, self.lib = spec, library
         self.episode_length_s = spec.episode_length_s
@@ -112,14 +132,14 @@ class TrackingTask:
         self.clip = torch.zeros(n, dtype=torch.long, device=dev)
         self.frame = torch.zeros(n, dtype=torch.long, device=dev)
         self._failed = torch.zeros(n, dtype=torch.bool, device=dev)
-        self._ref = None
+        self._ref = self._target = None
 
     # --- episodes --------------------------------------------------------------------
     def reset(self, env_ids: Tensor) -> tuple[Tensor, Tensor]:
         self.lib.update_failures(self.clip[env_ids], self.frame[env_ids], self._failed[env_ids])
         clip, frame = self.lib.sample(env_ids.numel(), self.env.generator)
         self.clip[env_ids], self.frame[env_ids] = clip, frame
-        self._ref = None
+        self._ref = self._target = None
         return self.lib.rsi(clip, frame, generator=self.env.generator)
 
     def state_dict(self) -> dict[str, Tensor]:
@@ -135,15 +155,25 @@ class TrackingTask:
         ema.copy_(saved)
 
     def advance(self) -> None:
-        self.frame = torch.minimum(self.frame + 1, self.lib.num_frames[self.clip] - 1)
-        self._ref = None
+        self.frame = self._next_frame()
+        self._ref = self._target = None
+
+    def _next_frame(self) -> Tensor:
+        return torch.minimum(self.frame + 1, self.lib.num_frames[self.clip] - 1)
 
     @property
     def ref(self):
-        """The reference state at the current frame of every env (cached per step)."""
+        """The reference state at the current frame of every env, the one rewards score (cached per step)."""
         if self._ref is None:
             self._ref = self.lib.state(self.clip, self.frame)
         return self._ref
+
+    @property
+    def target(self):
+        """The reference state at the next frame, the one observations show (cached per step)."""
+        if self._target is None:
+            self._target = self.lib.state(self.clip, self._next_frame())
+        return self._target
 
     # --- rewards and terminations ----------------------------------------------------
     def rewards(self) -> dict[str, Tensor]:
@@ -199,14 +229,21 @@ class TrackingTask:
 
     # --- observations ----------------------------------------------------------------
     def observations(self, p_noisy: Tensor, p_clean: Tensor) -> dict[str, Tensor]:
-        sim, ref, t, a = self.sim, self.ref, self.tracked, self.anchor_in_tracked
-        command = self.lib.command(self.clip, self.frame)
+        """Actor: `command` m (N, 64) of the target frame. Critic (N, 262): p_clean (93), m (64), base linear
+        velocity (3, base frame), base height (1), torso vs re-anchored target torso (4, quaternion: roll and
+        pitch), target torso position and orientation in the torso frame (3 + 6: the global drift that the
+        anchor rewards score), the 14 tracked bodies of the robot and of the re-anchored target in the torso
+        frame (42 + 42), physical parameters (4)."""
+        sim, tgt, t, a = self.sim, self.target, self.tracked, self.anchor_in_tracked
+        command = self.lib.command(self.clip, self._next_frame())
         anchor_pos, anchor_quat = sim.body_pos_w[:, self.anchor], sim.body_quat_w[:, self.anchor]
         q = anchor_quat.unsqueeze(1).expand(-1, len(t), -1)
         body_b = rotate_inverse(q, sim.body_pos_w[:, t] - anchor_pos.unsqueeze(1)).flatten(1)
-        rel_pos, rel_quat = reanchor(ref.body_pos_w[:, t], ref.body_quat_w[:, t], a, anchor_pos, anchor_quat)
+        rel_pos, rel_quat = reanchor(tgt.body_pos_w[:, t], tgt.body_quat_w[:, t], a, anchor_pos, anchor_quat)
         ref_b = rotate_inverse(q, rel_pos - anchor_pos.unsqueeze(1)).flatten(1)
         ori_err = multiply(conjugate(anchor_quat), rel_quat[:, a])
+        drift_pos = rotate_inverse(anchor_quat, tgt.body_pos_w[:, self.anchor] - anchor_pos)
+        drift_ori = to_6d(multiply(conjugate(anchor_quat), tgt.body_quat_w[:, self.anchor]))
         critic = torch.cat(
             (
                 p_clean,
@@ -214,6 +251,8 @@ class TrackingTask:
                 rotate_inverse(sim.qpos[:, 3:7], sim.qvel[:, :3]),  # base linear velocity, base frame
                 sim.qpos[:, 2:3],
                 ori_err,
+                drift_pos,
+                drift_ori,
                 body_b,
                 ref_b,
                 self.env.physics_params,

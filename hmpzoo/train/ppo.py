@@ -175,6 +175,9 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     env, alg, cfg = build(chunk)
     if start_it > 0:
         meta = load_training_state(run_dir, _stateful(alg, env), alg.optimizer, optional=("env",))
+        if (saved := meta.get("task_version", 1)) != (now := _task_version(env)):
+            raise UserError(f"{run_dir} was trained on version {saved} of the {spec.task.name} task; this hmpzoo "
+                            f"computes version {now}: start a new run (another name or out_dir)")  # fmt: skip
         hmp_sha = _hmp_sha256(env)
         if meta.get("hmp_sha256") != hmp_sha:
             raise UserError(f"{run_dir} was trained with HMP {str(meta.get('hmp_sha256'))[:12]}, not "
@@ -239,6 +242,11 @@ def _stateful(alg: PPO, env: LocomotionEnv) -> dict:
     return {"actor": alg.actor, "critic": alg.critic, "env": env}
 
 
+def _task_version(env: LocomotionEnv) -> int:
+    """What the task computes, versioned (`hmpzoo.tasks.tracking.TASK_VERSION`); 1 for tasks never changed."""
+    return getattr(env.task, "version", 1)
+
+
 def _hmp_sha256(env: LocomotionEnv) -> str | None:
     """sha256 of the HMP weights a code policy's env steps through (None for joint-space actions)."""
     if not isinstance(env.action, HMPAction) or env.action.folder is None:
@@ -256,7 +264,7 @@ def _save(run_dir: Path, alg: PPO, it: int, env: LocomotionEnv, spec: TrainSpec)
     """
     world = distributed.world_size()
     meta = {"iteration": it, "learning_rate": alg.learning_rate, "num_envs": env.num_envs * world,
-            "device": device_name(torch.device(env.device))}  # fmt: skip
+            "task_version": _task_version(env), "device": device_name(torch.device(env.device))}  # fmt: skip
     if world > 1:
         meta["world_size"] = world
     if (sha := _hmp_sha256(env)) is not None:

@@ -61,6 +61,15 @@ def rotate_inverse(q: Tensor, v: Tensor) -> Tensor:
     return rotate(conjugate(q), v)
 
 
+def to_6d(q: Tensor) -> Tensor:
+    """The first two columns of R(q), concatenated: a continuous orientation code (no q / -q ambiguity).
+    (..., 4) -> (..., 6)"""
+    x = torch.zeros(*q.shape[:-1], 3, dtype=q.dtype, device=q.device)
+    y = x.clone()
+    x[..., 0], y[..., 1] = 1.0, 1.0
+    return torch.cat((rotate(q, x), rotate(q, y)), -1)
+
+
 def from_axis_angle(rotvec: Tensor) -> Tensor:
     """Rotation vector (axis * angle, rad) to quaternion. (..., 3) -> (..., 4)"""
     angle = rotvec.norm(dim=-1, keepdim=True)

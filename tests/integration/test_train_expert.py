@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import pytest
@@ -10,9 +11,10 @@ import torch
 from safetensors.torch import load_file
 
 from hmpzoo.specs.loader import load_spec
+from hmpzoo.tasks.tracking import TASK_VERSION
 from hmpzoo.train.config import TrainSpec
 from hmpzoo.train.ppo import LOG_FILE, _stateful, build, train
-from hmpzoo.train.state import STATE_FILE, has_training_state, load_training_state
+from hmpzoo.train.state import META_FILE, STATE_FILE, has_training_state, load_training_state
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -48,9 +50,15 @@ def test_reward_rises_and_resume_continues(tmp_path: Path) -> None:
     assert [int(r["iteration"]) for r in _rows(s.run_dir)] == list(range(1, 11))
 
 
-def test_refuses_to_overwrite_a_run(tmp_path: Path) -> None:
+def test_refuses_to_overwrite_a_run_or_resume_another_task_version(tmp_path: Path) -> None:
     from hmpzoo.cli.errors import UserError
 
-    train(_spec(tmp_path, 1), quiet=True)
+    s = train(_spec(tmp_path, 1), quiet=True)
     with pytest.raises(UserError, match="already holds a training state"):
         train(_spec(tmp_path, 2), quiet=True)
+    meta_file = s.run_dir / META_FILE
+    meta = json.loads(meta_file.read_text())
+    assert meta["task_version"] == TASK_VERSION
+    meta_file.write_text(json.dumps({**meta, "task_version": TASK_VERSION - 1}))
+    with pytest.raises(UserError, match=f"version {TASK_VERSION - 1} of the tracking task.*start a new run"):
+        train(_spec(tmp_path, 2), resume=True, quiet=True)
