@@ -110,6 +110,11 @@ class MotionLibrary:
         self._nominal_qpos = torch.as_tensor(robot.nominal_qpos, dtype=torch.float32, device=d)
         self._nv = robot.model.nv
         self._soft_limits = torch.as_tensor(robot.soft_joint_limits, dtype=torch.float32, device=d)  # (29, 2)
+        # per frame, made once: qpos (F, 36), qvel (F, 35) and m_t (F, 64) are then one gather each step
+        root = (self.body_pos_w[:, self._root], self.body_quat_w[:, self._root], self.body_lin_vel_w[:, self._root],
+                self.body_ang_vel_w[:, self._root])  # fmt: skip
+        self._qpos, self._qvel = self._assemble(root[0], root[1], self.joint_pos, root[2], root[3], self.joint_vel)
+        self._command = motion_command(self.joint_pos, self.joint_vel, *root)
 
     @classmethod
     def from_spec(
@@ -171,9 +176,7 @@ class MotionLibrary:
         # index_select: plain x[i] on a (F, 30, 4) CPU tensor is ~1000x slower in torch 2.13
         bp, bq = self.body_pos_w[i], self.body_quat_w.index_select(0, i)
         bv, bw = self.body_lin_vel_w[i], self.body_ang_vel_w[i]
-        r = self._root
-        qpos, qvel = self._assemble(bp[:, r], bq[:, r], jp, bv[:, r], bw[:, r], jv)
-        return MotionState(jp, jv, bp, bq, bv, bw, qpos, qvel)
+        return MotionState(jp, jv, bp, bq, bv, bw, self._qpos[i], self._qvel[i])
 
     def _assemble(self, root_pos, root_quat, jp, root_v, root_w, jv) -> tuple[Tensor, Tensor]:
         n = len(jp)
@@ -188,12 +191,7 @@ class MotionLibrary:
 
     def command(self, clip_ids: Tensor, frames: Tensor) -> Tensor:
         """The motion command m_t (N, 64) at frames (N,) of clips (N,); see hmpzoo.motion.command."""
-        i = self._index(clip_ids, frames)
-        r = self._root
-        return motion_command(
-            self.joint_pos[i], self.joint_vel[i], self.body_pos_w[i, r], self.body_quat_w[:, r].index_select(0, i),
-            self.body_lin_vel_w[i, r], self.body_ang_vel_w[i, r],
-        )  # fmt: skip
+        return self._command[self._index(clip_ids, frames)]
 
     def rsi(
         self,

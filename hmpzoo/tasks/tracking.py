@@ -156,7 +156,7 @@ class TrackingTask:
 
     def advance(self) -> None:
         self.frame = self._next_frame()
-        self._ref = self._target = None
+        self._ref, self._target = self._target, None  # the frame observed last is the frame scored now
 
     def _next_frame(self) -> Tensor:
         return torch.minimum(self.frame + 1, self.lib.num_frames[self.clip] - 1)

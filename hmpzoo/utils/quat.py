@@ -11,6 +11,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from hmpzoo.utils.tensors import const
+
 _EPS = 1e-9
 
 
@@ -34,19 +36,26 @@ def inverse(q: Tensor) -> Tensor:
     return conjugate(q) / (q * q).sum(-1, keepdim=True).clamp_min(_EPS)
 
 
+# (a ⊗ b)_k = sum_ij a_i b_j H[i, j, k] (w x y z): the 16 signed terms of the Hamilton product
+_HAMILTON = [[0.0] * 4 for _ in range(16)]
+for _i, _j, _k, _s in [
+    (0, 0, 0, 1), (1, 1, 0, -1), (2, 2, 0, -1), (3, 3, 0, -1),
+    (0, 1, 1, 1), (1, 0, 1, 1), (2, 3, 1, 1), (3, 2, 1, -1),
+    (0, 2, 2, 1), (1, 3, 2, -1), (2, 0, 2, 1), (3, 1, 2, 1),
+    (0, 3, 3, 1), (1, 2, 3, 1), (2, 1, 3, -1), (3, 0, 3, 1),
+]:  # fmt: skip
+    _HAMILTON[4 * _i + _j][_k] = float(_s)
+_HAMILTON_FLAT = tuple(v for row in _HAMILTON for v in row)
+
+
 def multiply(a: Tensor, b: Tensor) -> Tensor:
-    """Hamilton product a ⊗ b: rotate by b first, then by a. (..., 4), (..., 4) -> (..., 4)"""
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        dim=-1,
-    )
+    """Hamilton product a ⊗ b: rotate by b first, then by a. (..., 4), (..., 4) -> (..., 4)
+
+    Three kernels (outer product, product with the sign table, sum) instead of the ~30 of the
+    component formula: in the step loop on a GPU each kernel costs a launch."""
+    outer = (a.unsqueeze(-1) * b.unsqueeze(-2)).flatten(-2)  # (..., 16): a_i b_j
+    table = const(_HAMILTON_FLAT, a.device, a.dtype).view(16, 4)
+    return (outer.unsqueeze(-1) * table).sum(-2)
 
 
 def rotate(q: Tensor, v: Tensor) -> Tensor:
