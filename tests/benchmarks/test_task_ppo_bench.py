@@ -5,15 +5,17 @@ paper-sized networks, M = 8 stages x K = 1024 codes, 24 steps a rollout, 5 epoch
 iteration = collect 24 steps of every env (actor, env step through the frozen HMP or joint targets, critic),
 returns, update. Reported: the median wall time of each (interleaved, so that load hits both alike), their
 ratio, the bytes rsl-rl's rollout storage holds (exact, by tensor), and on CUDA the peak memory allocated in
-an iteration.
+an iteration. All of it also goes into the benchmark JSON's `extra_info` (`--benchmark-json FILE`): per test
+the device, sizes, median iteration / collection / learning seconds, storage and peak memory; the ratio
+test adds both medians and their ratio.
 
 Size and device come from the environment, so that the lead can run the target size on the H100:
 
     HMPZOO_BENCH_ENVS=4096 HMPZOO_BENCH_BACKEND=warp HMPZOO_BENCH_DEVICE=cuda \\
-        pytest tests/benchmarks/test_task_ppo_bench.py --benchmark-enable -s
+        pytest tests/benchmarks/test_task_ppo_bench.py --benchmark-enable -s --benchmark-json $OUT/task_ppo.json
 
     HMPZOO_BENCH_ENVS     number of envs (default 16)
-    HMPZOO_BENCH_BACKEND  mujoco | warp (default mujoco)
+    HMPZOO_BENCH_BACKEND  mujoco | warp (default: warp on CUDA, else mujoco)
     HMPZOO_BENCH_DEVICE   cpu | cuda (default cpu)
     HMPZOO_BENCH_HMP      an HMP checkpoint reference (default: a randomly initialised paper-size HMP)
     HMPZOO_BENCH_ROUNDS   timed iterations of each policy (default 2)
@@ -34,16 +36,18 @@ import torch
 from tensordict import TensorDict
 
 from hmpzoo.models.hmp import HMP, HMPSpec
+from hmpzoo.sim.bench import machine_info
 from hmpzoo.specs.loader import load_spec
 from hmpzoo.train.config import TrainSpec
 from hmpzoo.train.ppo import build, device_name, ppo_iteration
 
 ROOT = Path(__file__).resolve().parents[2]
 ENVS = int(os.environ.get("HMPZOO_BENCH_ENVS", "16"))
-BACKEND = os.environ.get("HMPZOO_BENCH_BACKEND", "mujoco")
 DEVICE = os.environ.get("HMPZOO_BENCH_DEVICE", "cpu")
+BACKEND = os.environ.get("HMPZOO_BENCH_BACKEND", "warp" if DEVICE.startswith("cuda") else "mujoco")
 ROUNDS = int(os.environ.get("HMPZOO_BENCH_ROUNDS", "2"))
 TARGET_S, TARGET_ENVS = 1.5, 4096
+MIB = 1 << 20
 
 
 def storage_bytes(storage) -> dict[str, int]:
@@ -69,6 +73,8 @@ class _Run:
         self.alg.train_mode()
         self.obs = self.env.get_observations()
         self.times: list[float] = []
+        self.collect: list[float] = []
+        self.learn: list[float] = []
         self.peak_bytes: int | None = None
         self.iterate()  # warm-up: kernels compiled, CUDA graphs captured, storage's lazy buffers allocated
 
@@ -81,7 +87,32 @@ class _Run:
         if cuda:
             self.peak_bytes = max(self.peak_bytes or 0, torch.cuda.max_memory_allocated(self.env.device))
         self.times.append(r.collect_s + r.learn_s)
+        self.collect.append(r.collect_s)
+        self.learn.append(r.learn_s)
         return r.rollout_reward
+
+    def info(self, last: int) -> dict:
+        """Medians of the last `last` iterations, storage and peak memory, for the benchmark JSON."""
+        storage = sum(storage_bytes(self.alg.storage).values())
+        out = {
+            "device": str(self.env.device),
+            "device_name": device_name(torch.device(self.env.device)),
+            "backend": BACKEND,
+            "envs": ENVS,
+            "num_steps_per_env": self.cfg["num_steps_per_env"],
+            "torch_threads": torch.get_num_threads(),
+            "iteration_s_median": statistics.median(self.times[-last:]),
+            "collect_s_median": statistics.median(self.collect[-last:]),
+            "learn_s_median": statistics.median(self.learn[-last:]),
+            "iterations_timed": last,
+            "rollout_storage_mib": storage / MIB,
+            "rollout_storage_mib_at_target_envs": storage / ENVS * TARGET_ENVS / MIB,
+            "target_s": TARGET_S,
+            "target_envs": TARGET_ENVS,
+        }
+        if self.peak_bytes is not None:
+            out["peak_cuda_mib"] = self.peak_bytes / MIB
+        return out
 
     def close(self) -> None:
         self.env.sim.close()
@@ -121,25 +152,37 @@ def _check_target(benchmark) -> None:
         assert median < TARGET_S, f"a PPO iteration through the HMP took {median:.3f} s (target {TARGET_S} s)"
 
 
+def _timed(benchmark) -> int:
+    """Iterations the benchmark just timed (one when disabled)."""
+    return ROUNDS if benchmark.enabled else 1
+
+
 def test_iteration_through_the_hmp(benchmark, runs) -> None:
     reward = benchmark.pedantic(runs["hmp"].iterate, rounds=ROUNDS, warmup_rounds=0)
+    benchmark.extra_info.update(runs["hmp"].info(_timed(benchmark)), policy="code (HMP)")
     assert torch.isfinite(torch.tensor(reward))
     _check_target(benchmark)
 
 
 def test_iteration_joint_baseline(benchmark, runs) -> None:
     reward = benchmark.pedantic(runs["joint"].iterate, rounds=ROUNDS, warmup_rounds=0)
+    benchmark.extra_info.update(runs["joint"].info(_timed(benchmark)), policy="joint baseline")
     assert torch.isfinite(torch.tensor(reward))
 
 
-def test_ratio_and_rollout_memory(runs) -> None:
+def test_ratio_and_rollout_memory(benchmark, runs) -> None:
     """Interleaved medians, their ratio, and the storage of both (the code policy keeps 8 + 1 floats a step for its
-    actions and log pi_old(a), the Gaussian 29 + 29 + 29 for actions, mean and std)."""
+    actions and log pi_old(a), the Gaussian 29 + 29 + 29 for actions, mean and std). The benchmark times one pair
+    (an HMP iteration, then a joint one)."""
     hmp, joint = runs["hmp"], runs["joint"]
-    for _ in range(ROUNDS):
+
+    def pair() -> None:
         hmp.iterate()
         joint.iterate()
-    t_hmp, t_joint = statistics.median(hmp.times[-ROUNDS:]), statistics.median(joint.times[-ROUNDS:])
+
+    benchmark.pedantic(pair, rounds=ROUNDS, warmup_rounds=0)
+    k = _timed(benchmark)
+    t_hmp, t_joint = statistics.median(hmp.times[-k:]), statistics.median(joint.times[-k:])
     s_hmp, s_joint = storage_bytes(hmp.alg.storage), storage_bytes(joint.alg.storage)
     T, N = hmp.cfg["num_steps_per_env"], ENVS
     dist = hmp.alg.get_policy().distribution
@@ -159,4 +202,14 @@ def test_ratio_and_rollout_memory(runs) -> None:
         lines.append(f"peak CUDA memory in an iteration: HMP {hmp.peak_bytes / mb:.0f} MiB, "
                      f"joint {joint.peak_bytes / mb:.0f} MiB")  # fmt: skip
     print("\n" + "\n".join(lines))
+    benchmark.extra_info.update(
+        hmp=hmp.info(k),
+        joint=joint.info(k),
+        hmp_iteration_s=t_hmp,
+        joint_iteration_s=t_joint,
+        ratio_hmp_over_joint=t_hmp / t_joint,
+        storage_bytes_hmp=s_hmp,
+        storage_bytes_joint=s_joint,
+        machine=machine_info(str(hmp.env.device)),
+    )
     assert t_hmp > 0 and t_joint > 0
