@@ -117,7 +117,8 @@ class LocomotionEnv:
         self._timeout_offset = torch.zeros(n, dtype=torch.long, device=self.device)  # see desynchronize_timeouts
         # (N, 4) foot friction and torso COM offset (m, body frame): privileged critic input
         self.physics_params = torch.tensor([[g1.FOOT_FRICTION, 0.0, 0.0, 0.0]], device=self.device).repeat(n, 1)
-        self._episode_sums: dict[str, Tensor] = {}
+        self._term_names: list[str] | None = None  # the task's reward terms, in the order of _episode_sums
+        self._episode_sums: Tensor | None = None  # (N, K) each term summed over the current episode
         self._ids = torch.arange(n, device=self.device)
         task.bind(self)
         self._reset_envs(self._ids)
@@ -135,9 +136,11 @@ class LocomotionEnv:
         self.task.advance()
 
         terms = self.task.rewards()
-        reward = torch.stack(list(terms.values())).sum(0)
-        for k, v in terms.items():
-            self._episode_sums[k] = self._episode_sums.get(k, torch.zeros_like(v)) + v
+        stacked = torch.stack(list(terms.values()), -1)  # (N, K)
+        reward = stacked.sum(-1)
+        if self._episode_sums is None:
+            self._term_names, self._episode_sums = list(terms), torch.zeros_like(stacked)
+        self._episode_sums += stacked
         terminated = self.task.terminated() | self.sim.nan_reset
         truncated = self.task.truncated() | (self.episode_length_buf + self._timeout_offset >= self.max_episode_length)
         done = terminated | truncated
@@ -216,14 +219,15 @@ class LocomotionEnv:
         self.history.push(p)
         return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
 
-    def _episode_log(self, ids: Tensor) -> dict[str, float]:
+    def _episode_log(self, ids: Tensor) -> dict[str, Tensor]:
+        """Means over the episodes ending now: each reward term per second of episode, and the length (s)."""
+        length_s = self.episode_length_buf[ids].float() * self.dt
         log = {}
-        for k, v in self._episode_sums.items():
-            log[f"Episode_Reward/{k}"] = (
-                v[ids] / (self.episode_length_buf[ids].float() * self.dt).clamp(min=self.dt)
-            ).mean()
-            v[ids] = 0.0
-        log["Episode/length_s"] = (self.episode_length_buf[ids].float() * self.dt).mean()
+        if self._episode_sums is not None:
+            per_s = (self._episode_sums[ids] / length_s.clamp(min=self.dt).unsqueeze(-1)).mean(0)  # (K,)
+            log = {f"Episode_Reward/{k}": per_s[i] for i, k in enumerate(self._term_names)}
+            self._episode_sums[ids] = 0.0
+        log["Episode/length_s"] = length_s.mean()
         return log
 
     def _uniform(self, shape: int | tuple[int, ...], lo: float, hi: float) -> Tensor:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from hmpzoo.assets.config import RobotSpec
@@ -44,4 +45,26 @@ def test_desynchronized_timeouts_move_only_the_first_time_limit() -> None:
     for i in range(n):
         first = steps - int(offset[i])
         assert ends[i][:2] == [first, first + steps], (i, ends[i])
+    sim.close()
+
+
+def test_episode_log_is_each_terms_mean_per_second_over_the_ended_episodes() -> None:
+    n, steps = 4, 5
+    sim = make_sim(RobotSpec(), SimSpec(num_envs=n, threads=1))
+    task = VelocityTask(VelocityTaskSpec(episode_length_s=steps * 0.02, curriculum_iterations=0))
+    env = LocomotionEnv(sim, task, RandomizationSpec(enabled=False), NoiseSpec(enabled=False), seed=5)
+    seen: list[dict[str, torch.Tensor]] = []
+    rewards = task.rewards
+    task.rewards = lambda: seen.append(rewards()) or seen[-1]
+    for _ in range(steps):
+        _, reward, dones, extras = env.step(torch.zeros(n, 29))
+        torch.testing.assert_close(reward, torch.stack(list(seen[-1].values())).sum(0))
+    assert dones.all()  # every env ended its first episode on this step
+    log = extras["log"]
+    assert log["Episode/length_s"] == pytest.approx(steps * 0.02)
+    for name in seen[0]:
+        expected = sum(s[name] for s in seen) / (steps * 0.02)  # (N,) per second of episode
+        assert float(log[f"Episode_Reward/{name}"]) == pytest.approx(float(expected.mean()), rel=1e-5, abs=1e-7)
+    _, _, _, extras = env.step(torch.zeros(n, 29))
+    assert extras["log"] == {}  # no episode ended: sums restarted with the new episodes
     sim.close()
