@@ -42,7 +42,7 @@ def task_for(protocol: ProtocolSpec, num_envs: int) -> NavigationTask:
     assignment = (torch.arange(num_envs) + distributed.env_offset(num_envs)) % len(nav.sequences)
     goals = ScriptedGoals([s.goals() for s in nav.sequences], assignment, repeat=nav.repeat)
     spec = NavigationTaskSpec(episode_length_s=protocol.duration_s + 1.0, reach_radius_m=nav.reach_radius_m,
-                              goal_timeout_s=None)  # fmt: skip
+                              goal_timeout_s=None, curriculum_iterations=0)  # fmt: skip
     return NavigationTask(spec, goals)
 
 

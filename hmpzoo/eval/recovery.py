@@ -44,6 +44,7 @@ def task_for(protocol: ProtocolSpec) -> RecoveryTask:
         resample_s=c.resample_s, standing_share=c.standing_share, fallen_start_share=0.0,
         kicks=[KickSpec(axis=k.axis, speed_mps=k.speed_mps) for k in r.kicks], kick_choice=r.kick_choice,
         first_kick_s=(r.first_kick_s, r.first_kick_s), kick_interval_s=(r.kick_interval_s, r.kick_interval_s),
+        curriculum_iterations=0,
     )  # fmt: skip
     return RecoveryTask(spec)
 

@@ -28,6 +28,7 @@ from torch import Tensor
 from hmpzoo.assets import g1
 from hmpzoo.eval.metrics import goal_reached, is_fallen, tilt_rad
 from hmpzoo.specs.base import Spec
+from hmpzoo.tasks.curriculum import curriculum_level
 from hmpzoo.utils.quat import projected_gravity, rotate_inverse, yaw
 
 if TYPE_CHECKING:
@@ -37,15 +38,18 @@ COMMAND_DIM = 3  # [goal x, goal y, distance], heading frame, m
 
 
 class GoalRingSpec(Spec):
-    """Training goals: uniform over the area of a ring around the base, any direction."""
+    """Training goals: uniform over the area of a ring around the base, any direction. A curriculum grows the
+    outer radius from `initial_max_radius_m` to `max_radius_m`."""
 
     min_radius_m: PositiveFloat = 1.0
     max_radius_m: PositiveFloat = 5.0
+    initial_max_radius_m: PositiveFloat = Field(2.0, description="outer radius at curriculum level 0")
 
     @model_validator(mode="after")
     def _ordered(self) -> GoalRingSpec:
-        if self.min_radius_m > self.max_radius_m:
-            raise ValueError(f"min_radius_m {self.min_radius_m} > max_radius_m {self.max_radius_m}")
+        if not self.min_radius_m <= self.initial_max_radius_m <= self.max_radius_m:
+            raise ValueError(f"need min_radius_m <= initial_max_radius_m <= max_radius_m, got {self.min_radius_m}, "
+                             f"{self.initial_max_radius_m}, {self.max_radius_m}")  # fmt: skip
         return self
 
 
@@ -69,6 +73,7 @@ class NavigationTaskSpec(Spec):
     goal_timeout_s: PositiveFloat | None = Field(
         10.0, description="a goal not reached within this many seconds is replaced (null: never)"
     )
+    curriculum_iterations: int = Field(1000, ge=0, description="PPO iterations to grow the goal ring to full size")
     rewards: NavigationRewardSpec = NavigationRewardSpec()
 
 
@@ -135,6 +140,7 @@ class RingGoals:
 
     def __init__(self, spec: GoalRingSpec) -> None:
         self.spec = spec
+        self.level = 1.0  # curriculum level, set by the task
 
     def bind(self, num_envs: int, device: torch.device, generator: torch.Generator) -> None:
         self.device, self.generator = device, generator
@@ -144,8 +150,9 @@ class RingGoals:
         return self.next(env_ids, base_pos_w, base_yaw)
 
     def next(self, env_ids: Tensor, base_pos_w: Tensor, base_yaw: Tensor) -> Tensor:
-        off = sample_ring(env_ids.numel(), self.spec.min_radius_m, self.spec.max_radius_m, self.generator,
-                          self.device)  # fmt: skip
+        s = self.spec
+        outer = s.initial_max_radius_m + self.level * (s.max_radius_m - s.initial_max_radius_m)
+        off = sample_ring(env_ids.numel(), s.min_radius_m, outer, self.generator, self.device)
         return base_pos_w[:, :2] + off
 
     def exhausted(self) -> Tensor:
@@ -220,6 +227,13 @@ class NavigationTask:
         self.spec = spec
         self.episode_length_s = spec.episode_length_s
         self.goals = goals if goals is not None else RingGoals(spec.goals)
+        self.set_curriculum(0)
+
+    def set_curriculum(self, iteration: int) -> None:
+        """Grow the training goals' ring linearly with the PPO iteration (scripted goals have no curriculum)."""
+        self.level = curriculum_level(iteration, self.spec.curriculum_iterations)
+        if isinstance(self.goals, RingGoals):
+            self.goals.level = self.level
 
     def bind(self, env: LocomotionEnv) -> None:
         self.env, self.sim = env, env.sim

@@ -46,7 +46,8 @@ from torch import Tensor
 from hmpzoo.assets import g1
 from hmpzoo.eval.metrics import is_fallen, is_upright, tilt_rad
 from hmpzoo.specs.base import Spec
-from hmpzoo.tasks.velocity import CommandRange, base_velocity, track_ang_vel, track_lin_vel
+from hmpzoo.tasks.curriculum import curriculum_level
+from hmpzoo.tasks.velocity import CommandRange, base_velocity, lerp_commands, track_ang_vel, track_lin_vel
 from hmpzoo.utils.quat import from_rpy, multiply, rotate_inverse, yaw
 from hmpzoo.utils.tensors import uniform
 
@@ -100,6 +101,10 @@ class RecoveryTaskSpec(Spec):
     kick_choice: Literal["random", "alternate"] = "random"
     first_kick_s: Range = Field((2.0, 5.0), description="time of an episode's first kick, uniform, s")
     kick_interval_s: Range = Field((3.0, 6.0), description="time between kicks, uniform, s")
+    curriculum_iterations: int = Field(3000, ge=0, description="PPO iterations from the initial to the full task")
+    initial_commands: CommandRange = Field(CommandRange(vx=(0.0, 1.0), vy=(0.0, 0.0), wz=(0.0, 0.0)),
+                                           description="command range at curriculum level 0 (-> commands)")  # fmt: skip
+    initial_kick_scale: float = Field(0.2, ge=0, le=1, description="kick speeds x this at level 0 (-> x 1)")
     rewards: RecoveryRewardSpec = RecoveryRewardSpec()
 
     @model_validator(mode="after")
@@ -259,6 +264,17 @@ class RecoveryTask:
     def __init__(self, spec: RecoveryTaskSpec, library: MotionLibrary | None = None) -> None:
         self.spec, self.lib = spec, library
         self.episode_length_s = spec.episode_length_s
+        self.level = curriculum_level(0, spec.curriculum_iterations)
+
+    def set_curriculum(self, iteration: int) -> None:
+        """Widen the commands and strengthen the kicks linearly with the PPO iteration."""
+        self.level = curriculum_level(iteration, self.spec.curriculum_iterations)
+
+    def command_range(self) -> CommandRange:
+        return lerp_commands(self.spec.initial_commands, self.spec.commands, self.level)
+
+    def kick_scale(self) -> float:
+        return self.spec.initial_kick_scale + self.level * (1.0 - self.spec.initial_kick_scale)
 
     @classmethod
     def from_spec(cls, spec: RecoveryTaskSpec, robot: Robot, device: torch.device | str = "cpu") -> RecoveryTask:
@@ -289,8 +305,8 @@ class RecoveryTask:
 
     def resample(self, env_ids: Tensor) -> None:
         s = self.spec
-        self.command[env_ids] = sample_commands(s.commands, env_ids.numel(), s.standing_share, self.env.generator,
-                                                self.env.device)  # fmt: skip
+        self.command[env_ids] = sample_commands(self.command_range(), env_ids.numel(), s.standing_share,
+                                                self.env.generator, self.env.device)  # fmt: skip
         self.command_timer[env_ids] = s.resample_s
 
     def reset(self, env_ids: Tensor) -> tuple[Tensor, Tensor]:
@@ -333,7 +349,8 @@ class RecoveryTask:
         else:
             which = torch.randint(len(self.spec.kicks), (n,), generator=g, device=dev)
         sign = torch.where(torch.rand(n, generator=g, device=dev) < 0.5, -1.0, 1.0)
-        dv = kick_velocity(self.kick_axis[which], self.kick_speed[which], sign, yaw(self.sim.qpos[ids, 3:7]))
+        speed = self.kick_speed[which] * self.kick_scale()
+        dv = kick_velocity(self.kick_axis[which], speed, sign, yaw(self.sim.qpos[ids, 3:7]))
         self.kick_count[ids] += 1
         self.sim.kick(ids, dv)
 

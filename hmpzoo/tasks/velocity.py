@@ -17,6 +17,7 @@ from torch import Tensor
 from hmpzoo.assets import g1
 from hmpzoo.eval.metrics import is_fallen, tilt_rad
 from hmpzoo.specs.base import Spec
+from hmpzoo.tasks.curriculum import curriculum_level
 from hmpzoo.utils.quat import projected_gravity, rotate_inverse
 from hmpzoo.utils.tensors import uniform
 
@@ -60,6 +61,10 @@ def lerp_range(a: Range, b: Range, level: float) -> Range:
     return (a[0] + level * (b[0] - a[0]), a[1] + level * (b[1] - a[1]))
 
 
+def lerp_commands(a: CommandRange, b: CommandRange, level: float) -> CommandRange:
+    return CommandRange(**{k: lerp_range(getattr(a, k), getattr(b, k), level) for k in ("vx", "vy", "wz")})
+
+
 def base_velocity(qpos: Tensor, qvel: Tensor) -> tuple[Tensor, Tensor]:
     """Planar linear velocity (N, 2) and yaw rate (N,) in the base frame. qpos (N, 36), qvel (N, 35)."""
     lin_b = rotate_inverse(qpos[:, 3:7], qvel[:, :3])
@@ -82,7 +87,7 @@ class VelocityTask:
     def __init__(self, spec: VelocityTaskSpec) -> None:
         self.spec = spec
         self.episode_length_s = spec.episode_length_s
-        self.level = 0.0 if spec.curriculum_iterations > 0 else 1.0
+        self.level = curriculum_level(0, spec.curriculum_iterations)
 
     def bind(self, env: LocomotionEnv) -> None:
         self.env, self.sim = env, env.sim
@@ -94,12 +99,10 @@ class VelocityTask:
 
     def set_curriculum(self, iteration: int) -> None:
         """Widen the command range linearly with the PPO iteration."""
-        ci = self.spec.curriculum_iterations
-        self.level = 1.0 if ci == 0 else min(1.0, iteration / ci)
+        self.level = curriculum_level(iteration, self.spec.curriculum_iterations)
 
     def command_range(self) -> CommandRange:
-        i, f = self.spec.initial, self.spec.final
-        return CommandRange(**{k: lerp_range(getattr(i, k), getattr(f, k), self.level) for k in ("vx", "vy", "wz")})
+        return lerp_commands(self.spec.initial, self.spec.final, self.level)
 
     def resample(self, env_ids: Tensor) -> None:
         r, g, n = self.command_range(), self.env.generator, env_ids.numel()

@@ -9,6 +9,8 @@ reach_radius_m: 0.5            # as in the navigation protocol
 goals:                         # uniform over the ring's area, any direction
   min_radius_m: 1.0
   max_radius_m: 5.0
+  initial_max_radius_m: 2.0    # curriculum (hmpzoo's choice): the ring grows to 5 m ...
+curriculum_iterations: 1000    # ... over the first 1,000 of the paper's 5,500 iterations
 goal_timeout_s: 10.0           # an unreached goal is replaced after this
 rewards:
   progress: 1.0                # per m of distance decrease

@@ -26,6 +26,14 @@ kicks:                         # as in the recovery protocol
 kick_choice: random
 first_kick_s: [2.0, 5.0]
 kick_interval_s: [3.0, 6.0]
+# curriculum (hmpzoo's choice; the paper gives none): commands widen from forward walking and kicks grow
+# from 20 % of their speed over the first third of training
+curriculum_iterations: 3000
+initial_commands:
+  vx: [0.0, 1.0]
+  vy: [0.0, 0.0]
+  wz: [0.0, 0.0]
+initial_kick_scale: 0.2
 rewards:
   track_lin_vel: 1.0
   track_ang_vel: 0.5

@@ -129,3 +129,21 @@ def test_task_progress_arrival_and_new_goal(sim: Sim) -> None:
     sim.reset(torch.tensor([2]), q, torch.zeros(1, sim.qvel.shape[1]))
     assert task.terminated().tolist() == [False, False, True]
     assert task.last_lin_vel_w.shape == (3, 3) and task.rewards()["fall"][2] == spec.rewards.fall
+
+
+def test_curriculum_grows_the_goal_ring(sim: Sim) -> None:
+    spec = NavigationTaskSpec(goals=GoalRingSpec(min_radius_m=1.0, initial_max_radius_m=1.5, max_radius_m=4.0),
+                              curriculum_iterations=10)  # fmt: skip
+    task = NavigationTask(spec)
+    LocomotionEnv(sim, task, RandomizationSpec(enabled=False), NoiseSpec(enabled=False), seed=2)  # binds the task
+    ids = torch.arange(3)
+    far = []
+    for iteration in (0, 5, 10):
+        task.set_curriculum(iteration)
+        outer = 1.5 + task.level * 2.5
+        d = torch.cat([task.goals.next(ids, torch.zeros(3, 3), torch.zeros(3)).norm(dim=-1) for _ in range(200)])
+        assert (d >= 1.0 - 1e-5).all() and (d <= outer + 1e-5).all() and d.max() > outer - 0.1
+        far.append(float(d.max()))
+    assert far[0] < 1.5 + 1e-5 < far[1] < far[2]
+    with pytest.raises(ValueError, match="initial_max_radius_m"):
+        GoalRingSpec(min_radius_m=1.0, initial_max_radius_m=6.0, max_radius_m=5.0)

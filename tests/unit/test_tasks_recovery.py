@@ -136,6 +136,7 @@ def test_task_kicks_on_schedule_and_never_terminates(sim: Sim) -> None:
     spec = RecoveryTaskSpec(
         fallen_start_share=1.0, first_kick_s=(0.1, 0.1), kick_interval_s=(0.2, 0.2), kick_choice="alternate",
         kicks=[KickSpec(axis="sagittal", speed_mps=5.0), KickSpec(axis="lateral", speed_mps=3.0)],
+        curriculum_iterations=0,  # the full task
     )  # fmt: skip
     task = RecoveryTask(spec)
     env = LocomotionEnv(sim, task, RandomizationSpec(enabled=False), NoiseSpec(enabled=False))  # binds the task
@@ -174,3 +175,24 @@ def test_task_kicks_on_schedule_and_never_terminates(sim: Sim) -> None:
     assert set(r) == {"track_lin_vel", "track_ang_vel", "upright", "standing", "action_rate"}
     assert r["standing"].tolist() == pytest.approx([0.5 * env.dt, 0.0, 0.0, 0.5 * env.dt])
     assert r["upright"][0] > r["upright"][2] > 0 and r["upright"][1] < r["upright"][0]
+
+
+def test_curriculum_widens_commands_and_strengthens_kicks(sim: Sim) -> None:
+    spec = RecoveryTaskSpec(fallen_start_share=0.0, first_kick_s=(0.02, 0.02), kick_interval_s=(1.0, 1.0),
+                            kicks=[KickSpec(axis="sagittal", speed_mps=5.0)], curriculum_iterations=100,
+                            initial_kick_scale=0.2)  # fmt: skip
+    task = RecoveryTask(spec)
+    LocomotionEnv(sim, task, RandomizationSpec(enabled=False), NoiseSpec(enabled=False))  # binds the task
+    ids = torch.arange(4)
+    for iteration, scale in ((0, 0.2), (50, 0.6), (100, 1.0), (300, 1.0)):
+        task.set_curriculum(iteration)
+        qpos, qvel = task.reset(ids)
+        sim.reset(ids, qpos, qvel)
+        c = task.command
+        if iteration == 0:  # forward walking only
+            assert ((c[:, 0] >= 0) & (c[:, 0] <= 1)).all() and (c[:, 1:] == 0).all()
+        before = sim.qvel.clone()
+        task.advance()  # the first kick is due after one step
+        assert task.last_kicked.all()
+        torch.testing.assert_close((sim.qvel - before)[:, :2].norm(dim=-1), torch.full((4,), 5.0 * scale))
+    assert task.command_range() == spec.commands
