@@ -227,8 +227,10 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
         if isinstance(mod, (ResidualVQ, RunningNorm)):
             mod.synchronized = world > 1
     opt = torch.optim.Adam(hmp.parameters(), lr=spec.learning_rate)
+    not_restored: tuple[str, ...] = ()
     if start_it > 0:
         meta = load_training_state(run_dir, {"student": hmp, "env": env}, opt, optional=("env",))
+        not_restored = tuple(meta["not_restored"])
         if meta.get("expert_sha256") != expert_sha[WEIGHTS_NAME]:
             raise UserError(f"{run_dir} was distilled from another expert than {spec.expert} (weights differ)")
     distributed.broadcast_module_(hmp)  # rank 0's student (fresh or resumed) on every rank
@@ -269,7 +271,8 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
     digest = distributed.state_sha256({"student": hmp})
     distributed.check_same(digest, "HMP students (weights and codebooks)")  # and the saves are complete
     env.sim.close()
-    return ChunkSummary(run_dir, start_it, it, wall, (it - start_it) * steps / max(wall, 1e-9), digest)
+    return ChunkSummary(run_dir, start_it, it, wall, (it - start_it) * steps / max(wall, 1e-9), digest,
+                        not_restored)  # fmt: skip
 
 
 def _info(row: dict, stages: int) -> str:

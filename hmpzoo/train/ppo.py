@@ -94,6 +94,7 @@ class ChunkSummary:
     wall_s: float
     steps_per_s: float
     state_sha256: str | None = None  # of this rank's trained models (`distributed.state_sha256`), same on all ranks
+    not_restored: tuple[str, ...] = ()  # parts a resumed state lacked (written before they were saved): fresh
 
 
 def device_name(device: torch.device) -> str:
@@ -173,8 +174,10 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     chunk = spec.model_copy(update={"seed": spec.seed + start_it})  # each chunk draws fresh random streams
     torch.manual_seed(distributed.rank_seed(chunk.seed))
     env, alg, cfg = build(chunk)
+    not_restored: tuple[str, ...] = ()
     if start_it > 0:
         meta = load_training_state(run_dir, _stateful(alg, env), alg.optimizer, optional=("env",))
+        not_restored = tuple(meta["not_restored"])
         if (saved := meta.get("task_version", 1)) != (now := _task_version(env)):
             raise UserError(f"{run_dir} was trained on version {saved} of the {spec.task.name} task; this hmpzoo "
                             f"computes version {now}: start a new run (another name or out_dir)")  # fmt: skip
@@ -219,7 +222,7 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     digest = distributed.state_sha256({"actor": alg.actor, "critic": alg.critic})
     distributed.check_same(digest, "actor and critic")  # also: the state on disk is complete before any rank goes on
     env.sim.close()
-    return ChunkSummary(run_dir, start_it, it, wall, total_steps / max(wall, 1e-9), digest)
+    return ChunkSummary(run_dir, start_it, it, wall, total_steps / max(wall, 1e-9), digest, not_restored)
 
 
 def _over_ranks(r: Iteration) -> Iteration:

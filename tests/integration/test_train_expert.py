@@ -62,3 +62,15 @@ def test_refuses_to_overwrite_a_run_or_resume_another_task_version(tmp_path: Pat
     meta_file.write_text(json.dumps({**meta, "task_version": TASK_VERSION - 1}))
     with pytest.raises(UserError, match=f"version {TASK_VERSION - 1} of the tracking task.*start a new run"):
         train(_spec(tmp_path, 2), resume=True, quiet=True)
+
+
+def test_resume_from_a_state_without_the_env_part_reports_it(tmp_path: Path) -> None:
+    """A state written before the env's part was saved (the v1 expert run) resumes, and says what started fresh."""
+    from safetensors.torch import save_file
+
+    s = train(_spec(tmp_path, 1), quiet=True)
+    path = s.run_dir / STATE_FILE
+    save_file({k: v for k, v in load_file(str(path)).items() if not k.startswith("env.")}, str(path))
+    s2 = train(_spec(tmp_path, 2), resume=True, quiet=True)
+    assert s2.not_restored == ("env",) and (s2.first_iteration, s2.last_iteration) == (1, 2)
+    assert "env.task.bin_failure_ema" in load_file(str(path))  # saved again by the resumed run
