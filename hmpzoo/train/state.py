@@ -68,7 +68,8 @@ def load_training_state(run_dir: Path, models: dict[str, Stateful], opt: torch.o
     """Restore models and optimizer from run_dir (strict keys and shapes); returns the saved meta.
 
     A name in `optional` that the state does not hold at all (a state written before it was saved) keeps its
-    fresh state; `meta["not_restored"]` lists those names. Tensors are read on the CPU and copied into the
+    fresh state; `meta["not_restored"]` lists those names (not those that keep nothing, e.g. an env whose
+    task has no state). Tensors are read on the CPU and copied into the
     models' (and optimizer's) devices.
     """
     meta = json.loads((run_dir / META_FILE).read_text())
@@ -78,6 +79,8 @@ def load_training_state(run_dir: Path, models: dict[str, Stateful], opt: torch.o
         prefix = f"{m}."
         sd = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
         if not sd:
+            if not mod.state_dict():  # keeps nothing (an env whose task has no state): nothing to restore
+                continue
             if m not in optional:
                 raise KeyError(f"{run_dir / STATE_FILE} holds no '{m}.*' tensors")
             meta["not_restored"].append(m)

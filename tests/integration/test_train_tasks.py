@@ -111,6 +111,7 @@ def test_resume_continues_and_refuses_another_hmp(velocity_run: Path, hmp_dir: P
     out = velocity_run.parent
     s = train(_spec("velocity", out, hmp_dir, ITERATIONS + 2), resume=True, quiet=True)
     assert (s.first_iteration, s.last_iteration) == (ITERATIONS, ITERATIONS + 2)
+    assert s.not_restored == ()  # the velocity task keeps no state: nothing to report
     rows = _rows(velocity_run)
     assert [int(r["iteration"]) for r in rows] == list(range(1, ITERATIONS + 3))
     assert float(rows[-1]["curriculum_level"]) == pytest.approx((ITERATIONS + 1) / 1500, rel=1e-5)

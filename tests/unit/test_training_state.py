@@ -59,3 +59,7 @@ def test_a_part_missing_from_an_older_state(tmp_path: Path) -> None:
     with pytest.raises(KeyError, match=r"holds no 'env.\*' tensors"):
         load_training_state(tmp_path, {"actor": model, "env": part}, opt)
     assert saved_iteration(tmp_path / "nothing") == 0
+    part.ema = torch.zeros(0)  # a part that keeps nothing is not reported
+    part.state_dict = lambda: {}
+    meta = load_training_state(tmp_path, {"actor": model, "env": part}, opt, optional=("env",))
+    assert meta["not_restored"] == []
