@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import importlib.metadata
 import math
+import os
 import platform
 import subprocess
 from collections.abc import Mapping, Sequence
@@ -293,7 +294,13 @@ def package_versions() -> dict[str, str]:
 
 
 def git_state(path: str | Path | None = None) -> tuple[str | None, bool | None]:
-    """(commit, dirty) of the git checkout holding `path` (default: the hmpzoo package), or (None, None)."""
+    """(commit, dirty) of the git checkout holding `path` (default: the hmpzoo package), or (None, None).
+
+    Code unpacked from `git archive` (no .git, as on the GPU machine) names its commit in HMPZOO_GIT_COMMIT;
+    it is clean by construction.
+    """
+    if commit := os.environ.get("HMPZOO_GIT_COMMIT"):
+        return commit, False
     where = Path(path) if path else Path(__file__).resolve().parent
     try:
         commit = subprocess.run(

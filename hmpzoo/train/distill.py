@@ -54,7 +54,7 @@ from hmpzoo.sim import make_sim
 from hmpzoo.tasks.tracking import TrackingTask
 from hmpzoo.train.distill_config import DistillSpec
 from hmpzoo.train.distill_loss import distill_loss_from_output, magnitude_weight
-from hmpzoo.train.ppo import ChunkSummary, _CsvLog, _progress, device_name
+from hmpzoo.train.ppo import ChunkSummary, _CsvLog, _progress, code_state, device_name
 from hmpzoo.train.state import has_training_state, load_training_state, save_training_state, saved_iteration
 from hmpzoo.utils.files import atomic_write_bytes
 from hmpzoo.zoo.checkpoint import CONFIG_NAME, WEIGHTS_NAME
@@ -291,7 +291,7 @@ def _save(run_dir: Path, hmp: HMP, opt: torch.optim.Optimizer, it: int, env: Loc
     """Training state (student + Adam), the HMP checkpoint run_dir/hmp, and summary.json."""
     meta = {"iteration": it, "learning_rate": spec.learning_rate, "num_envs": spec.sim.num_envs, "spec": spec.name,
             "expert": spec.expert, "expert_sha256": expert_sha[WEIGHTS_NAME],
-            "device": device_name(torch.device(env.device))}  # fmt: skip
+            "device": device_name(torch.device(env.device)), **code_state()}  # fmt: skip
     save_training_state(run_dir, {"student": hmp, "env": env}, opt, meta)
     hmp.save_pretrained(run_dir / HMP_DIR)
     write_summary(run_dir, spec.converged_window)

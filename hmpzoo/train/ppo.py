@@ -245,6 +245,14 @@ def _stateful(alg: PPO, env: LocomotionEnv) -> dict:
     return {"actor": alg.actor, "critic": alg.critic, "env": env}
 
 
+def code_state() -> dict:
+    """What trained this chunk: the hmpzoo commit (and whether the checkout was dirty) and package versions."""
+    from hmpzoo.eval.results import git_state, package_versions
+
+    commit, dirty = git_state()
+    return {"git_commit": commit, "git_dirty": dirty, "versions": package_versions()}
+
+
 def _task_version(env: LocomotionEnv) -> int:
     """What the task computes, versioned (`hmpzoo.tasks.tracking.TASK_VERSION`); 1 for tasks never changed."""
     return getattr(env.task, "version", 1)
@@ -267,7 +275,8 @@ def _save(run_dir: Path, alg: PPO, it: int, env: LocomotionEnv, spec: TrainSpec)
     """
     world = distributed.world_size()
     meta = {"iteration": it, "learning_rate": alg.learning_rate, "num_envs": env.num_envs * world,
-            "task_version": _task_version(env), "device": device_name(torch.device(env.device))}  # fmt: skip
+            "task_version": _task_version(env), "device": device_name(torch.device(env.device)),
+            **code_state()}  # fmt: skip
     if world > 1:
         meta["world_size"] = world
     if (sha := _hmp_sha256(env)) is not None:

@@ -9,7 +9,9 @@ Loading is strict and never unpickles anything:
 - a pickle or zip payload (what `torch.save` writes), a `.pt`/`.bin`/`.pkl`/...
   file in the folder, NaN or Inf weights, missing or unexpected keys, and shapes
   or dtypes other than the expected ones are refused with one `CheckpointError`
-  line that names the file and the tensor.
+  line that names the file and the tensor. The one dtype difference accepted is a
+  float16 or bfloat16 tensor where the model holds float32 (weights shipped at half
+  size, `hmpzoo zoo add --fp16`): it is cast up to float32 on load.
 
 Saving writes each file to a temporary file in the same folder and renames it
 into place, so a reader never sees half a file.
@@ -56,6 +58,8 @@ DTYPES: dict[str, tuple[torch.dtype, int]] = {
     "BOOL": (torch.bool, 1),
 }
 _NAME_OF = {dt: name for name, (dt, _) in DTYPES.items()}
+# stored dtype -> the model dtype it is cast up to on load; every other mismatch is refused
+UPCASTS: dict[torch.dtype, torch.dtype] = {torch.float16: torch.float32, torch.bfloat16: torch.float32}
 
 Expected = Mapping[str, tuple[tuple[int, ...], torch.dtype]]
 
@@ -300,7 +304,8 @@ def load_pretrained(
     """Read a checkpoint folder: (config dict, tensors) after every check in the module docstring.
 
     expected: name -> (shape, dtype); when given, the file must hold exactly those
-    keys with exactly those shapes and dtypes.
+    keys with exactly those shapes and dtypes (float16/bfloat16 where float32 is expected
+    is accepted and returned cast to float32: `UPCASTS`).
     """
     from safetensors.torch import load
 
@@ -317,6 +322,8 @@ def load_pretrained(
     except Exception as e:  # the header passed our checks; anything else is still a bad file
         raise CheckpointError(f"{path}: safetensors refused the file: {e}") from None
     _check_tensors(tensors, str(path))
+    if expected is not None:  # only the UPCASTS that _check_expected let through differ
+        tensors = {k: t if t.dtype == expected[k][1] else t.to(expected[k][1]) for k, t in tensors.items()}
     return config, {k: t.to(device) for k, t in tensors.items()}
 
 
@@ -336,7 +343,7 @@ def _check_expected(where: str, found: Mapping[str, Mapping[str, Any]], expected
             raise CheckpointError(
                 f"{where}: tensor {key!r} has shape {tuple(got_shape)}, the model expects {tuple(shape)}"
             )
-        if got_dtype != dtype:
+        if got_dtype != dtype and UPCASTS.get(got_dtype) != dtype:
             raise CheckpointError(f"{where}: tensor {key!r} has dtype {got_dtype}, the model expects {dtype}")
 
 

@@ -115,6 +115,12 @@ class Training(Spec):
     git_commit: str = Field(description="the hmpzoo commit that trained it (40 hex)")
     seed: int | None = None
     versions: dict[str, str] = Field(default_factory=dict, description="package versions, e.g. torch, rsl-rl-lib")
+    num_envs: int | None = Field(None, ge=1, description="parallel environments, all ranks together")
+    task: str | None = Field(None, description="the task it was trained on, e.g. tracking, velocity")
+    task_version: int | None = Field(None, ge=1, description="the task's version (what it computes) when trained")
+    git_dirty: bool | None = Field(
+        None, description="true: the working tree had uncommitted changes when the checkpoint was added"
+    )
 
     @field_validator("git_commit")
     @classmethod
@@ -166,6 +172,28 @@ class ProtocolResult(Spec):
         return None if v is None else safe_relpath(v, "result")
 
 
+class Conversion(Spec):
+    """Shipped weights cast from the trained ones (`hmpzoo zoo add --fp16`), and what the cast changes."""
+
+    dtype: Literal["float16"] = Field(description="the dtype the float32 tensors were cast to")
+    source_sha256: str = Field(description="sha256 of the trained model.safetensors the cast was made from")
+    kept: list[str] = Field(
+        default_factory=list, description="floating-point tensors left as trained (values outside float16's range)"
+    )
+    max_abs_action_diff: float = Field(
+        ge=0, description="max |action(cast) - action(trained)| over the probe, both evaluated in float32"
+    )
+    probe: str = Field(description="the observations the difference was measured on")
+
+    @field_validator("source_sha256")
+    @classmethod
+    def _sha(cls, v: str) -> str:
+        v = v.lower()
+        if not SHA256_RE.fullmatch(v):
+            raise ValueError("sha256 must be 64 hex digits")
+        return v
+
+
 PAPER_CITATION = """@article{belli2025hmp,
   title   = {Learning Reusable Hybrid Motion Priors for Humanoid Locomotion from Motion Imitation},
   author  = {Belli, Valerio and Modugno, Valerio and Mingo Hoffman, Enrico and Amadio, Fabio},
@@ -185,6 +213,7 @@ class ZooManifest(Spec):
     local: str | None = Field(None, description="folder shipped in this repository, relative to the manifest")
     hmp: str | None = Field(None, description="task policies: the zoo id of the HMP they drive")
     files: list[FileEntry]
+    conversion: Conversion | None = Field(None, description="set when the shipped weights were cast (e.g. float16)")
     results: list[ProtocolResult] = Field(default_factory=list)
     license: str | None = None
     citation: str = PAPER_CITATION

@@ -59,6 +59,7 @@ def test_refuses_to_overwrite_a_run_or_resume_another_task_version(tmp_path: Pat
     meta_file = s.run_dir / META_FILE
     meta = json.loads(meta_file.read_text())
     assert meta["task_version"] == TASK_VERSION
+    assert len(meta["git_commit"]) == 40 and "torch" in meta["versions"]  # what trained it
     meta_file.write_text(json.dumps({**meta, "task_version": TASK_VERSION - 1}))
     with pytest.raises(UserError, match=f"version {TASK_VERSION - 1} of the tracking task.*start a new run"):
         train(_spec(tmp_path, 2), resume=True, quiet=True)

@@ -268,3 +268,11 @@ def test_compare_refuses_different_protocols(protocol):
     b = make_result(other, {"episodes": _table()}, _prov(), label="b")
     with pytest.raises(ResultError, match="different protocols"):
         compare_results(a, b)
+
+
+def test_git_state_of_an_archive_comes_from_the_environment(monkeypatch) -> None:
+    """Code unpacked from `git archive` (the GPU machine) has no .git: HMPZOO_GIT_COMMIT names its commit."""
+    from hmpzoo.eval.results import git_state
+
+    monkeypatch.setenv("HMPZOO_GIT_COMMIT", "a" * 40)
+    assert git_state() == ("a" * 40, False)
