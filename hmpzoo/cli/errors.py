@@ -18,6 +18,7 @@ _USER_ERRORS: list[type[BaseException] | str] = [
     UserError,
     "hmpzoo.specs.loader:SpecError",
     "hmpzoo.assets.wheels:AssetError",
+    "hmpzoo.sim.base:SimError",
 ]
 
 

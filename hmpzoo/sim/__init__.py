@@ -29,8 +29,24 @@ def make_sim(robot_spec: RobotSpec, sim_spec: SimSpec, robot: Robot | None = Non
     if sim_spec.backend == "warp":
         from hmpzoo.sim.warp_backend import WarpSim
 
+        _check_cuda(sim_spec.device)
         return WarpSim(robot, sim_spec)
     raise ValueError(f"unknown sim backend {sim_spec.backend!r} (mujoco | warp)")
+
+
+def _check_cuda(device: str) -> None:
+    """A CUDA device that this machine does not have is the user's to fix, before warp starts."""
+    if not device.startswith("cuda"):
+        return
+    import torch
+
+    from hmpzoo.sim.base import SimError
+
+    index = int(device.partition(":")[2] or 0)
+    if index >= torch.cuda.device_count():
+        seen = f"{torch.cuda.device_count()} CUDA devices" if torch.cuda.is_available() else "no CUDA device"
+        raise SimError(f"sim.device {device!r}: this machine has {seen}; run on a GPU machine, or "
+                       "--set sim.backend=mujoco --set sim.device=cpu (or sim.device=cpu with warp)")  # fmt: skip
 
 
 def __getattr__(name: str):

@@ -214,7 +214,6 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
         each = f" ({local_envs} on each of {world} ranks)" if world > 1 else ""
         raise UserError(f"minibatches ({spec.minibatches}) must not exceed sim.num_envs ({spec.sim.num_envs}){each}")
     expert_folder = resolve(spec.expert)  # before anything is built or written
-    run_dir.mkdir(parents=True, exist_ok=True)
     start_it = saved_iteration(run_dir) if resume else 0
     chunk = spec.model_copy(update={"seed": spec.seed + start_it})  # each chunk draws fresh random streams
     torch.manual_seed(distributed.rank_seed(chunk.seed))
@@ -222,6 +221,7 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
     env.desynchronize_timeouts()
     device = torch.device(env.device)
     expert, expert_sha = load_expert(spec, expert_folder, device)
+    run_dir.mkdir(parents=True, exist_ok=True)  # the env and the expert load: the run can start
     hmp = HMP(spec.hmp).to(device).train()
     for mod in hmp.modules():  # codebooks and normalisers: statistics of all ranks' batches (module docstring)
         if isinstance(mod, (ResidualVQ, RunningNorm)):

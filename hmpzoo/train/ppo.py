@@ -169,11 +169,11 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     distributed.init(distributed.rank_device(spec.sim))
     world, main = distributed.world_size(), distributed.is_main()
     distributed.shard_num_envs(spec.sim.num_envs)  # before anything is written
-    run_dir.mkdir(parents=True, exist_ok=True)
     start_it = saved_iteration(run_dir) if resume else 0
     chunk = spec.model_copy(update={"seed": spec.seed + start_it})  # each chunk draws fresh random streams
     torch.manual_seed(distributed.rank_seed(chunk.seed))
-    env, alg, cfg = build(chunk)
+    env, alg, cfg = build(chunk)  # before anything is written: a spec that cannot run leaves no folder
+    run_dir.mkdir(parents=True, exist_ok=True)
     not_restored: tuple[str, ...] = ()
     if start_it > 0:
         meta = load_training_state(run_dir, _stateful(alg, env), alg.optimizer, optional=("env",))
