@@ -27,15 +27,25 @@ from __future__ import annotations
 
 import re
 from pathlib import Path, PurePosixPath
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import AfterValidator, Field, field_validator, model_validator
 
 from hmpzoo.specs.base import Spec
 from hmpzoo.specs.loader import load_spec
 
 COMMIT_RE = re.compile(r"^[0-9a-f]{40}$")
 SHA256_RE = re.compile(r"^[0-9a-f]{64}$")
+
+
+def _sha256(v: str) -> str:
+    v = v.lower()
+    if not SHA256_RE.fullmatch(v):
+        raise ValueError("sha256 must be 64 hex digits")
+    return v
+
+
+Sha256 = Annotated[str, AfterValidator(_sha256)]  # 64 hex digits, stored lower case
 REPO_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,95}/[A-Za-z0-9][A-Za-z0-9_.-]{0,95}$")
 ID_RE = re.compile(r"^[a-z0-9][a-z0-9._-]{1,79}$")
 # What a checkpoint folder may hold: a config, safetensors weights, and text beside them.
@@ -83,7 +93,7 @@ class FileEntry(Spec):
 
     path: str
     size: int = Field(ge=0, description="bytes")
-    sha256: str
+    sha256: Sha256
 
     @field_validator("path")
     @classmethod
@@ -94,14 +104,6 @@ class FileEntry(Spec):
                 f"file {v!r}: only {', '.join(ALLOWED_SUFFIXES)} files are allowed "
                 "(other weight formats may carry pickles)"
             )
-        return v
-
-    @field_validator("sha256")
-    @classmethod
-    def _sha(cls, v: str) -> str:
-        v = v.lower()
-        if not SHA256_RE.fullmatch(v):
-            raise ValueError("sha256 must be 64 hex digits")
         return v
 
 
@@ -176,7 +178,7 @@ class Conversion(Spec):
     """Shipped weights cast from the trained ones (`hmpzoo zoo add --fp16`), and what the cast changes."""
 
     dtype: Literal["float16"] = Field(description="the dtype the float32 tensors were cast to")
-    source_sha256: str = Field(description="sha256 of the trained model.safetensors the cast was made from")
+    source_sha256: Sha256 = Field(description="sha256 of the trained model.safetensors the cast was made from")
     kept: list[str] = Field(
         default_factory=list, description="floating-point tensors left as trained (values outside float16's range)"
     )
@@ -184,14 +186,6 @@ class Conversion(Spec):
         ge=0, description="max |action(cast) - action(trained)| over the probe, both evaluated in float32"
     )
     probe: str = Field(description="the observations the difference was measured on")
-
-    @field_validator("source_sha256")
-    @classmethod
-    def _sha(cls, v: str) -> str:
-        v = v.lower()
-        if not SHA256_RE.fullmatch(v):
-            raise ValueError("sha256 must be 64 hex digits")
-        return v
 
 
 PAPER_CITATION = """@article{belli2025hmp,
