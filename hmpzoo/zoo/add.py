@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hmpzoo.eval.results import package_versions
 from hmpzoo.utils.files import sha256_file
 from hmpzoo.zoo import registry
 from hmpzoo.zoo.manifest import (
@@ -206,12 +207,6 @@ def git_state(zoo: Path) -> tuple[Path, str, list[str]]:
             continue
         changed.append(path)
     return top, commit, changed
-
-
-def _package_versions() -> dict[str, str]:
-    from hmpzoo.eval.results import package_versions
-
-    return package_versions()
 
 
 def _read_json(path: Path) -> dict | None:
@@ -441,7 +436,7 @@ def add(
         wall_time_s=info["wall_time_s"],
         git_commit=info.get("git_commit") or commit,  # what trained it; runs that did not record it: HEAD now
         seed=info["seed"],
-        versions=info.get("versions") or _package_versions(),
+        versions=info.get("versions") or package_versions(),
         num_envs=info.get("num_envs"),
         task=info.get("task"),
         task_version=info.get("task_version"),
