@@ -18,11 +18,12 @@ import torch
 from tensordict import TensorDict
 from torch import Tensor
 
+from hmpzoo import distributed
 from hmpzoo.assets import g1
 from hmpzoo.envs.config import NoiseSpec, RandomizationSpec
+from hmpzoo.envs.random import Draws, EnvRandom
 from hmpzoo.sim.base import Sim
 from hmpzoo.tasks.observations import PROPRIO_DIM, History, add_noise, noise_scale, proprio_clean
-from hmpzoo.utils.tensors import uniform
 
 
 class Task(Protocol):
@@ -97,7 +98,10 @@ class LocomotionEnv:
         action: ActionInterface | None = None,
         history_length: int = 10,
         seed: int = 0,
+        env_offset: int | None = None,
     ) -> None:
+        """`seed` and `env_offset` key the envs' random streams (`hmpzoo.envs.random`): env i draws from the
+        stream of global env `env_offset + i`; None takes this rank's offset under torchrun (0 alone)."""
         self.sim, self.task = sim, task
         self.num_envs, self.device = sim.num_envs, sim.device
         self.randomization, self.noise = randomization, noise
@@ -106,8 +110,9 @@ class LocomotionEnv:
         self.dt = sim.spec.control_dt
         self.max_episode_length = math.ceil(task.episode_length_s / self.dt)
         self.cfg: dict = {}
-        self.generator = torch.Generator(device=self.device).manual_seed(seed)
         n = self.num_envs
+        offset = distributed.env_offset(n) if env_offset is None else env_offset
+        self.rng = EnvRandom(seed, n, self.device, offset)
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=self.device)
         self.joint_action = torch.zeros(n, g1.NUM_JOINTS, device=self.device)  # a_t in joint space
         self.prev_joint_action = torch.zeros_like(self.joint_action)
@@ -159,8 +164,7 @@ class LocomotionEnv:
         Envs built together would otherwise all time out on the same step, episode after episode. Only the
         time limit of each env's current episode moves; its length and reward bookkeeping stay true.
         """
-        high = self.max_episode_length
-        self._timeout_offset = torch.randint(high, (self.num_envs,), generator=self.generator, device=self.device)
+        self._timeout_offset = self.rng.all().randint(self.max_episode_length)
 
     # --- training state --------------------------------------------------------------
     def state_dict(self) -> dict[str, Tensor]:
@@ -178,7 +182,8 @@ class LocomotionEnv:
     # --- internals -----------------------------------------------------------------
     def _reset_envs(self, env_ids: Tensor) -> None:
         qpos, qvel = self.task.reset(env_ids)
-        self._randomize(env_ids)
+        draws = self.rng.draws(env_ids)
+        self._randomize(env_ids, draws)
         self.sim.reset(env_ids, qpos, qvel)
         self.episode_length_buf[env_ids] = 0
         self._timeout_offset[env_ids] = 0
@@ -186,18 +191,18 @@ class LocomotionEnv:
         self.prev_joint_action[env_ids] = 0.0
         self.history.reset(env_ids)
         self.action.reset(env_ids)
-        self._push_timer[env_ids] = self._uniform(env_ids.numel(), *self.randomization.push.interval_s)
+        self._push_timer[env_ids] = draws.uniform(*self.randomization.push.interval_s)
 
-    def _randomize(self, env_ids: Tensor) -> None:
-        r, n = self.randomization, env_ids.numel()
+    def _randomize(self, env_ids: Tensor, draws: Draws) -> None:
+        r = self.randomization
         if not r.enabled:
             return
-        friction = self._uniform(n, *r.foot_friction)
-        offset = torch.stack([self._uniform(n, lo, hi) for lo, hi in r.torso_com_offset], -1)
+        friction = draws.uniform(*r.foot_friction)
+        offset = draws.uniform(*zip(*r.torso_com_offset, strict=True))
         self.sim.set_foot_friction(env_ids, friction)
         self.sim.set_com_offset(env_ids, g1.ANCHOR_BODY, offset)
         self.physics_params[env_ids] = torch.cat((friction.unsqueeze(-1), offset), -1)
-        self.sim.set_encoder_bias(env_ids, self._uniform((n, g1.NUM_JOINTS), -r.encoder_bias, r.encoder_bias))
+        self.sim.set_encoder_bias(env_ids, draws.uniform(-r.encoder_bias, r.encoder_bias, g1.NUM_JOINTS))
 
     def _push(self) -> None:
         p = self.randomization.push
@@ -207,14 +212,16 @@ class LocomotionEnv:
         ids = (self._push_timer <= 0).nonzero().squeeze(-1)
         if ids.numel() == 0:
             return
-        n = ids.numel()
+        draws = self.rng.draws(ids)
         lim = (p.lin_vel_xy, p.lin_vel_xy, p.lin_vel_z, p.ang_vel, p.ang_vel, p.ang_vel)
-        self.sim.kick(ids, uniform(tuple(-x for x in lim), lim, n, self.generator, self.device))
-        self._push_timer[ids] = self._uniform(n, *p.interval_s)
+        self.sim.kick(ids, draws.uniform(tuple(-x for x in lim), lim))
+        self._push_timer[ids] = draws.uniform(*p.interval_s)
 
     def _observe(self) -> TensorDict:
         p_clean = proprio_clean(self.sim, self.joint_action)
-        p = add_noise(p_clean, self._noise_scale, self.generator) if self.noise.enabled else p_clean
+        p = p_clean
+        if self.noise.enabled:
+            p = add_noise(p_clean, self._noise_scale, self.rng.all().rand(p_clean.shape[-1]))
         groups = {"proprio": p, "history": self.history.get(), **self.task.observations(p, p_clean)}
         self.history.push(p)
         return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
@@ -229,7 +236,3 @@ class LocomotionEnv:
             self._episode_sums[ids] = 0.0
         log["Episode/length_s"] = length_s.mean()
         return log
-
-    def _uniform(self, shape: int | tuple[int, ...], lo: float, hi: float) -> Tensor:
-        shape = (shape,) if isinstance(shape, int) else shape
-        return lo + (hi - lo) * torch.rand(shape, generator=self.generator, device=self.device)

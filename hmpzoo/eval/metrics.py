@@ -57,7 +57,9 @@ def _as_time_major(x: Tensor, event_dims: int) -> Tensor:
 def masked_time_mean(x: Tensor, valid: Tensor | None = None) -> Tensor:
     """Mean over the valid steps of each rollout. x: (T, N) or (N,), valid: same shape bool -> (N,).
 
-    NaN for a rollout with no valid step. Invalid steps may hold NaN or inf; they never leak.
+    NaN for a rollout with no valid step. Invalid steps may hold NaN or inf; they never leak. The sum runs in
+    float64, so a rollout's mean does not depend on how many rollouts share the batch (the order in which a
+    float32 sum adds up differs with the batch's width; a sharded evaluation must give the same numbers).
     """
     x = _as_time_major(x, 0)
     if valid is None:
@@ -66,8 +68,9 @@ def masked_time_mean(x: Tensor, valid: Tensor | None = None) -> Tensor:
     if valid.shape != x.shape:
         raise MetricError(f"valid mask has shape {tuple(valid.shape)}, values have {tuple(x.shape)}")
     count = valid.sum(0)
-    total = torch.where(valid, x, torch.zeros((), dtype=x.dtype, device=x.device)).sum(0)
-    return torch.where(count > 0, total / count.clamp_min(1), torch.full_like(total, float("nan")))
+    total = torch.where(valid, x, torch.zeros((), dtype=x.dtype, device=x.device)).sum(0, dtype=torch.float64)
+    mean = (total / count.clamp_min(1)).to(x.dtype)
+    return torch.where(count > 0, mean, torch.full_like(mean, float("nan")))
 
 
 def body_indices(

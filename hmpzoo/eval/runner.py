@@ -4,19 +4,13 @@ Each protocol task has one rollout function (policy, sim, protocol) -> tables of
 rows; aggregates, confidence intervals and provenance are added here, the same for all.
 
 Several ranks (torchrun, `hmpzoo.distributed`): a protocol of `num_envs` rollouts runs as N shards. Rank r
-rolls out the protocol with `num_envs / N` envs and the seed `seed + r` (the protocol exactly as one process
-would run it with those two settings), its rows get the global env index `r * num_envs / N + env`, and rank 0
-merges the shards (`merge_shards`), computes the aggregates and writes the result; its provenance lists the
-N seeds, and its notes say how it was sharded. So a sharded result equals, row for row and bit for bit on
-the mujoco backend, the merge of N single-process runs with those seeds and env counts (the test does that).
-
-It does not equal the one-process run of all `num_envs` envs with the protocol's seed, and cannot with the
-present env: `LocomotionEnv` draws every reset's randomness (commands, initial states, goals, kicks) from
-ONE generator for the whole batch, in calls of the size of the set of envs resetting at that step, so the
-numbers env i receives depend on when every other env of the batch fell or resampled. A shard cannot
-reproduce those draws without the other shards' envs. Exact equality needs per-env random streams keyed
-by the global env index (a change of the env and every task's reset, and of every recorded result). The
-shards are statistically the same experiment: the aggregates agree within their confidence intervals.
+rolls out the protocol with `num_envs / N` envs, the protocol's seed and the env offset `r * num_envs / N`,
+its rows get the global env index `r * num_envs / N + env`, and rank 0 merges the shards (`merge_shards`),
+computes the aggregates and writes the result. Every env draws from its own random stream keyed by the seed
+and its global index (`hmpzoo.envs.random`), and on the mujoco backend each env's physics is computed from
+its own state alone, so a sharded result equals the one-process run of all `num_envs` envs row for row
+(bit for bit where the policy's forward gives a row the same numbers whatever the batch size; the test
+checks it). warp on GPUs is not bitwise deterministic: there the shards agree within the CIs.
 """
 
 from __future__ import annotations
@@ -50,11 +44,8 @@ ROLLOUTS: dict[str, Rollout] = {
     "codebook": codebook.run,
 }
 
-
-# Tables without an `env` column whose rows are still independent samples of single rollouts: a sharded
-# run concatenates them in rank order. Any other env-less table (e.g. codebook's per-stage statistics over
-# all rollouts) cannot be merged from shards, and its protocol runs in one process only.
-POOLED_TABLES: dict[str, frozenset[str]] = {"velocity_tracking": frozenset({"segments"})}
+# A table without an `env` column (codebook's per-stage statistics over all rollouts) cannot be merged from
+# shards: its protocol runs in one process only.
 UNSHARDABLE = {"codebook": "its `stages` table holds statistics over all rollouts together"}
 
 
@@ -75,8 +66,7 @@ def run_protocol(protocol: ProtocolSpec, policy_ref: str | Policy, run: RunSpec 
         raise UserError(f"protocol {protocol.name} cannot be split across {world} ranks: "
                         f"{UNSHARDABLE[protocol.task]}; run it in one process")  # fmt: skip
     local_envs = distributed.shard_num_envs(protocol.num_envs)
-    shard = protocol if world == 1 else protocol.model_copy(
-        update={"num_envs": local_envs, "seed": distributed.rank_seed(protocol.seed)})  # fmt: skip
+    shard = protocol if world == 1 else protocol.model_copy(update={"num_envs": local_envs})
     sim_spec = distributed.shard_sim(run.sim.model_copy(update={"num_envs": protocol.num_envs}))
     sim = make_sim(run.robot, sim_spec)
     policy = load_policy(policy_ref, sim.device) if isinstance(policy_ref, str) else policy_ref
@@ -90,13 +80,13 @@ def run_protocol(protocol: ProtocolSpec, policy_ref: str | Policy, run: RunSpec 
         shards = distributed.gather_objects(tables)
         if not distributed.is_main():
             return distributed.broadcast_object(None)
-        tables = merge_shards(shards, local_envs, POOLED_TABLES.get(protocol.task, frozenset()))
-        notes = (f"sharded over {world} ranks (torchrun): rank r ran {local_envs} envs with seed "
-                 f"{protocol.seed} + r (provenance.seeds[r]); global env = r * {local_envs} + its env")  # fmt: skip
+        tables = merge_shards(shards, local_envs)
+        notes = (f"sharded over {world} ranks (torchrun): rank r ran global envs r * {local_envs} .. "
+                 f"r * {local_envs} + {local_envs - 1}")  # fmt: skip
     provenance = collect_provenance(
         backend=sim_spec.backend,
         device=device_name(sim.device),
-        seeds=[protocol.seed + r for r in range(world)],
+        seeds=[protocol.seed],
         wall_time_s=time.monotonic() - t0,
         dataset=getattr(policy, "dataset", "none (built-in policy, no training)"),
         checkpoints=policy.checkpoints,
@@ -106,15 +96,13 @@ def run_protocol(protocol: ProtocolSpec, policy_ref: str | Policy, run: RunSpec 
     return distributed.broadcast_object(result) if world > 1 else result
 
 
-def merge_shards(
-    shards: list[dict[str, Table]], local_envs: int, pooled: frozenset[str] = frozenset()
-) -> dict[str, Table]:
+def merge_shards(shards: list[dict[str, Table]], local_envs: int) -> dict[str, Table]:
     """The tables of N shards (rank order, `local_envs` envs each) as one run's: global env indices.
 
     A table with an `env` column: rank r's env e becomes r * local_envs + e, and the rows are ordered by
     (k, global env), k counting the rows of that env before it in its shard; that is the order one
     process writes (e.g. speed_progression: all envs at v*_0, then all at v*_1, ...). A table without one:
-    concatenated in rank order if its name is in `pooled`, else ValueError.
+    ValueError.
     """
     merged: dict[str, Table] = {}
     for name, first in shards[0].items():
@@ -122,10 +110,7 @@ def merge_shards(
         if any(p.columns != first.columns for p in parts):
             raise ValueError(f"table {name!r}: the shards' columns differ")
         if not any(c.name == "env" for c in first.columns):
-            if name not in pooled:
-                raise ValueError(f"table {name!r} has no env column and is not a pooled table: it cannot be merged")
-            merged[name] = Table(columns=first.columns, rows=[dict(r) for p in parts for r in p.rows])
-            continue
+            raise ValueError(f"table {name!r} has no env column: it cannot be merged from shards")
         keyed = []
         for rank, part in enumerate(parts):
             seen: dict[int, int] = {}

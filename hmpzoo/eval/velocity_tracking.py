@@ -63,15 +63,23 @@ def run(policy: Policy, sim: Sim, protocol: ProtocolSpec) -> dict[str, Table]:
 
 
 def _segments(cmd, achieved, valid, resample_s: float, dt: float) -> Table:
-    """Mean achieved velocity over each command segment of each rollout (valid steps only)."""
+    """Mean achieved velocity over each command segment of each rollout (valid steps only).
+
+    Rows in (segment, env) order; a rollout's valid steps are a prefix, so its rows are segments 0, 1, ...
+    """
     seg = max(1, round(resample_s / dt))
     steps, n, _ = cmd.shape
     k = steps // seg
     c = cmd[: k * seg].reshape(k, seg, n, 3)[:, 0]  # (k, N, 3) the command of each segment
     v = valid[: k * seg].reshape(k, seg, n).float()
-    a = (achieved[: k * seg].reshape(k, seg, n, 3) * v.unsqueeze(-1)).sum(1) / v.sum(1).clamp(min=1).unsqueeze(-1)
+    # summed in float64: a rollout's means must not depend on the batch's width (see M.masked_time_mean)
+    total = (achieved[: k * seg].reshape(k, seg, n, 3) * v.unsqueeze(-1)).sum(1, dtype=torch.float64)
+    a = (total / v.sum(1).clamp(min=1).unsqueeze(-1)).float()
     keep = v.sum(1) > 0
     names = ["cmd_vx_mps", "cmd_vy_mps", "cmd_wz_radps", "vx_mps", "vy_mps", "wz_radps"]
-    cols = [Column(name=x, type="float", unit="rad/s" if "wz" in x else "m/s") for x in names]
-    data = {names[i]: c[..., i][keep] for i in range(3)} | {names[3 + i]: a[..., i][keep] for i in range(3)}
+    cols = [Column(name="env", type="int"), Column(name="segment", type="int")]
+    cols += [Column(name=x, type="float", unit="rad/s" if "wz" in x else "m/s") for x in names]
+    env, segment = torch.arange(n).expand(k, n), torch.arange(k).unsqueeze(1).expand(k, n)
+    data = {"env": env[keep.cpu()], "segment": segment[keep.cpu()]}
+    data |= {names[i]: c[..., i][keep] for i in range(3)} | {names[3 + i]: a[..., i][keep] for i in range(3)}
     return Table.from_columns(cols, data)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -29,7 +30,9 @@ from hmpzoo.motion.config import MotionSamplingSpec, MotionSetSpec, ResetNoiseSp
 from hmpzoo.motion.sampling import BinSampler
 from hmpzoo.motion.sources import MotionSet, load_motion_set
 from hmpzoo.utils import quat as Q
-from hmpzoo.utils.tensors import uniform
+
+if TYPE_CHECKING:
+    from hmpzoo.envs.random import Draws
 
 
 @dataclass(frozen=True)
@@ -154,9 +157,10 @@ class MotionLibrary:
 
     # -- sampling ----------------------------------------------------------------------------
 
-    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
-        """n start points: clip ids (n,) long and frames (n,) long, by clip weight and failure bins."""
-        return self.sampler.sample(n, generator)
+    def sample(self, draws: Draws) -> tuple[Tensor, Tensor]:
+        """A start point per env of `draws`: clip ids (n,) long and frames (n,) long, by clip weight and
+        failure bins."""
+        return self.sampler.sample(draws)
 
     def update_failures(self, clip_ids: Tensor, frames: Tensor, failed: Tensor) -> None:
         """Report the episodes that ended this step: their clip ids (N,), frame at the end (N,),
@@ -198,11 +202,11 @@ class MotionLibrary:
         clip_ids: Tensor,
         frames: Tensor,
         noise: ResetNoiseSpec | None = None,
-        generator: torch.Generator | None = None,
+        draws: Draws | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Reference state init: qpos (N, 36), qvel (N, 35) at the reference, plus uniform noise
         (default: this library's `sampling.reset_noise`; see ResetNoiseSpec for the frames used).
-        Joint positions are clipped to the soft joint limits."""
+        Joint positions are clipped to the soft joint limits. The noise needs `draws` (one env a row)."""
         noise = noise if noise is not None else self.sampling.reset_noise
         i = self._index(clip_ids, frames)
         r = self._root
@@ -210,16 +214,13 @@ class MotionLibrary:
         v, w = self.body_lin_vel_w[i, r].clone(), self.body_ang_vel_w[i, r].clone()
         jp, jv = self.joint_pos[i].clone(), self.joint_vel[i].clone()
         if noise.enabled:
-            n, d = len(i), self.device
-
-            def u(*ranges: tuple[float, float]) -> Tensor:
-                return uniform(tuple(a for a, _ in ranges), tuple(b for _, b in ranges), n, generator, d)
-
-            pos = pos + u(noise.pos_x, noise.pos_y, noise.pos_z)
-            rpy = u(noise.roll, noise.pitch, noise.yaw)
+            ranges = (noise.pos_x, noise.pos_y, noise.pos_z, noise.roll, noise.pitch, noise.yaw,
+                      noise.lin_vel_x, noise.lin_vel_y, noise.lin_vel_z, noise.ang_vel_x, noise.ang_vel_y,
+                      noise.ang_vel_z, *([noise.joint_pos] * g1.NUM_JOINTS))  # fmt: skip
+            u = draws.uniform(*zip(*ranges, strict=True))  # (n, 12 + 29)
+            pos = pos + u[:, 0:3]
+            rpy = u[:, 3:6]
             quat = Q.normalize(Q.multiply(Q.from_rpy(rpy[:, 0], rpy[:, 1], rpy[:, 2]), quat))
-            v = v + u(noise.lin_vel_x, noise.lin_vel_y, noise.lin_vel_z)
-            w = w + u(noise.ang_vel_x, noise.ang_vel_y, noise.ang_vel_z)
-            jp = jp + u(*([noise.joint_pos] * g1.NUM_JOINTS))
+            v, w, jp = v + u[:, 6:9], w + u[:, 9:12], jp + u[:, 12:]
         jp = torch.minimum(torch.maximum(jp, self._soft_limits[:, 0]), self._soft_limits[:, 1])
         return self._assemble(pos, quat, jp, v, w, jv)

@@ -12,11 +12,15 @@ while every bin keeps a floor.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
 from hmpzoo.motion.config import AdaptiveSamplingSpec
+
+if TYPE_CHECKING:
+    from hmpzoo.envs.random import Draws
 
 
 class BinSampler:
@@ -81,10 +85,11 @@ class BinSampler:
         p = self.base * self.scores()
         return p / p.sum()
 
-    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
-        """n draws: clip ids (n,) and frames (n,), a bin by probability then a frame uniformly in it."""
-        bins = torch.multinomial(self.probabilities(), n, replacement=True, generator=generator)
-        u = torch.rand(n, device=self.device, generator=generator)
+    def sample(self, draws: Draws) -> tuple[Tensor, Tensor]:
+        """One start per env of `draws`: clip ids (n,) and frames (n,), a bin by probability then a frame
+        uniformly in it."""
+        bins = draws.choice(self.probabilities())
+        u = draws.rand()
         offset = (u * self.bin_len[bins]).long().clamp_max(self.bin_len[bins] - 1)
         return self.bin_clip[bins], self.bin_start[bins] + offset
 

@@ -33,6 +33,7 @@ from hmpzoo.utils.quat import projected_gravity, rotate_inverse, yaw
 
 if TYPE_CHECKING:
     from hmpzoo.envs.env import LocomotionEnv
+    from hmpzoo.envs.random import EnvRandom
 
 COMMAND_DIM = 3  # [goal x, goal y, distance], heading frame, m
 
@@ -101,10 +102,9 @@ def approach_speed(prev_dist: Tensor, dist: Tensor, dt: float, clip_mps: float) 
     return ((prev_dist - dist) / dt).clamp(-clip_mps, clip_mps)
 
 
-def sample_ring(n: int, min_r: float, max_r: float, generator: torch.Generator | None = None,
-                device: torch.device | str = "cpu") -> Tensor:  # fmt: skip
-    """n offsets uniform over the area of the ring min_r <= |x| <= max_r, any angle: (n, 2) m."""
-    u = torch.rand(n, 2, generator=generator, device=device)
+def sample_ring(u: Tensor, min_r: float, max_r: float) -> Tensor:
+    """Offsets uniform over the area of the ring min_r <= |x| <= max_r, any angle, from uniforms u (n, 2)
+    in [0, 1): (n, 2) m."""
     r = torch.sqrt(min_r**2 + (max_r**2 - min_r**2) * u[:, 0])
     a = 2.0 * math.pi * u[:, 1]
     return torch.stack((r * torch.cos(a), r * torch.sin(a)), -1)
@@ -123,7 +123,7 @@ def start_frame_to_world(points: Tensor, origin_w: Tensor, origin_yaw: Tensor) -
 class GoalSource(Protocol):
     """Where goals come from. All goals are world xy (n, 2), m."""
 
-    def bind(self, num_envs: int, device: torch.device, generator: torch.Generator) -> None: ...
+    def bind(self, num_envs: int, device: torch.device, rng: EnvRandom) -> None: ...
 
     def first(self, env_ids: Tensor, base_pos_w: Tensor, base_yaw: Tensor) -> Tensor:
         """The first goal of a new episode of envs `env_ids` (n,), from the start pose (n, 2), (n,)."""
@@ -142,8 +142,8 @@ class RingGoals:
         self.spec = spec
         self.level = 1.0  # curriculum level, set by the task
 
-    def bind(self, num_envs: int, device: torch.device, generator: torch.Generator) -> None:
-        self.device, self.generator = device, generator
+    def bind(self, num_envs: int, device: torch.device, rng: EnvRandom) -> None:
+        self.rng = rng
         self._none_left = torch.zeros(num_envs, dtype=torch.bool, device=device)
 
     def first(self, env_ids: Tensor, base_pos_w: Tensor, base_yaw: Tensor) -> Tensor:
@@ -152,7 +152,7 @@ class RingGoals:
     def next(self, env_ids: Tensor, base_pos_w: Tensor, base_yaw: Tensor) -> Tensor:
         s = self.spec
         outer = s.initial_max_radius_m + self.level * (s.max_radius_m - s.initial_max_radius_m)
-        off = sample_ring(env_ids.numel(), s.min_radius_m, outer, self.generator, self.device)
+        off = sample_ring(self.rng.draws(env_ids).rand(2), s.min_radius_m, outer)
         return base_pos_w[:, :2] + off
 
     def exhausted(self) -> Tensor:
@@ -175,7 +175,7 @@ class ScriptedGoals:
         if int(self.assignment.min()) < 0 or int(self.assignment.max()) >= len(sequences):
             raise ValueError(f"assignment outside [0, {len(sequences)})")
 
-    def bind(self, num_envs: int, device: torch.device, generator: torch.Generator) -> None:
+    def bind(self, num_envs: int, device: torch.device, rng: EnvRandom) -> None:
         if self.assignment.numel() != num_envs:
             raise ValueError(f"{self.assignment.numel()} sequence assignments for {num_envs} envs")
         longest = max(len(s) for s in self.sequences)
@@ -238,7 +238,7 @@ class NavigationTask:
     def bind(self, env: LocomotionEnv) -> None:
         self.env, self.sim = env, env.sim
         n, dev = env.num_envs, env.device
-        self.goals.bind(n, dev, env.generator)
+        self.goals.bind(n, dev, env.rng)
         self.goal_w = torch.zeros(n, 2, device=dev)  # current goal, world xy, m
         self.distance = torch.zeros(n, device=dev)  # planar distance to it after the last step, m
         self.goal_timer = torch.zeros(n, device=dev)  # s left for the current goal

@@ -35,9 +35,8 @@ def noise_scale(noise: NoiseSpec, device: torch.device | str = "cpu") -> Tensor:
     return torch.tensor(parts + [0.0] * n, device=device)
 
 
-def add_noise(p: Tensor, scale: Tensor, generator: torch.Generator | None = None) -> Tensor:
-    """p + U(-scale, scale): (N, 93) -> (N, 93)."""
-    u = torch.rand(p.shape, generator=generator, device=p.device, dtype=p.dtype)
+def add_noise(p: Tensor, scale: Tensor, u: Tensor) -> Tensor:
+    """p + U(-scale, scale) from uniforms u in [0, 1): (N, 93) -> (N, 93)."""
     return p + (2.0 * u - 1.0) * scale
 
 

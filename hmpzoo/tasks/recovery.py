@@ -47,13 +47,20 @@ from hmpzoo.assets import g1
 from hmpzoo.eval.metrics import is_fallen, is_upright, tilt_rad
 from hmpzoo.specs.base import Spec
 from hmpzoo.tasks.curriculum import curriculum_level
-from hmpzoo.tasks.velocity import CommandRange, base_velocity, lerp_commands, track_ang_vel, track_lin_vel
+from hmpzoo.tasks.velocity import (
+    CommandRange,
+    base_velocity,
+    lerp_commands,
+    sample_commands,
+    track_ang_vel,
+    track_lin_vel,
+)
 from hmpzoo.utils.quat import from_rpy, multiply, rotate_inverse, yaw
-from hmpzoo.utils.tensors import uniform
 
 if TYPE_CHECKING:
     from hmpzoo.assets.robot import Robot
     from hmpzoo.envs.env import LocomotionEnv
+    from hmpzoo.envs.random import Draws
     from hmpzoo.motion.library import MotionLibrary
 
 Range = tuple[float, float]
@@ -143,15 +150,6 @@ def upright_reward(torso_tilt_rad: Tensor, base_height_m: Tensor, nominal_height
     return 0.5 * (1.0 + torch.cos(torso_tilt_rad)) * (base_height_m / nominal_height_m).clamp(0.0, 1.0)
 
 
-def sample_commands(r: CommandRange, n: int, standing_share: float, generator: torch.Generator | None,
-                    device: torch.device | str) -> Tensor:  # fmt: skip
-    """(n, 3) [vx*, vy*, wz*] uniform in the range; a share `standing_share` set to exactly zero."""
-    c = uniform((r.vx[0], r.vy[0], r.wz[0]), (r.vx[1], r.vy[1], r.wz[1]), n, generator, device)
-    if standing_share > 0:
-        c[torch.rand(n, generator=generator, device=device) < standing_share] = 0.0
-    return c
-
-
 def lying_qpos(nominal_qpos: Tensor, face: Tensor, heading: Tensor, side_roll: Tensor, height_m: Tensor) -> Tensor:
     """The nominal joint pose lying on the floor: root pitched +90 deg (face = +1, on its front) or
     -90 deg (face = -1, on its back), turned by `heading` about the vertical (rad), rolled by `side_roll`
@@ -236,17 +234,16 @@ class FallenStarts:
         frames = torch.cat(out)
         return frames if len(frames) else None
 
-    def sample(self, n: int, generator: torch.Generator) -> tuple[Tensor, Tensor]:
-        """n fallen start states: qpos (n, 36), qvel (n, 35)."""
-        dev = self.device
+    def sample(self, draws: Draws) -> tuple[Tensor, Tensor]:
+        """A fallen start state for each env of `draws`: qpos (n, 36), qvel (n, 35)."""
+        n, dev = draws.n, self.device
         if self.frames is not None:
-            k = torch.randint(len(self.frames), (n,), generator=generator, device=dev)
-            pick = self.frames.to(dev)[k]
-            qpos, qvel = self.lib.rsi(pick[:, 0], pick[:, 1], generator=generator)
+            pick = self.frames.to(dev)[draws.randint(len(self.frames))]
+            qpos, qvel = self.lib.rsi(pick[:, 0], pick[:, 1], draws=draws)
             qpos = qpos.clone()
             qpos[:, :2] = 0.0
             return qpos, qvel
-        u = torch.rand(n, 3, generator=generator, device=dev)
+        u = draws.rand(3)
         face = torch.where(u[:, 0] < 0.5, 1, -1)
         heading = (2.0 * u[:, 1] - 1.0) * math.pi
         side_roll = (2.0 * u[:, 2] - 1.0) * math.radians(10.0)
@@ -300,28 +297,24 @@ class RecoveryTask:
         self.kick_axis = torch.tensor([AXES.index(k.axis) for k in self.spec.kicks], dtype=torch.long, device=dev)
         self.kick_speed = torch.tensor([k.speed_mps for k in self.spec.kicks], device=dev)
 
-    def _uniform(self, n: int, r: Range) -> Tensor:
-        return r[0] + (r[1] - r[0]) * torch.rand(n, generator=self.env.generator, device=self.env.device)
-
     def resample(self, env_ids: Tensor) -> None:
         s = self.spec
-        self.command[env_ids] = sample_commands(self.command_range(), env_ids.numel(), s.standing_share,
-                                                self.env.generator, self.env.device)  # fmt: skip
+        self.command[env_ids] = sample_commands(self.command_range(), s.standing_share, self.env.rng.draws(env_ids))
         self.command_timer[env_ids] = s.resample_s
 
     def reset(self, env_ids: Tensor) -> tuple[Tensor, Tensor]:
         n, dev = env_ids.numel(), self.env.device
         self.resample(env_ids)
-        self.kick_timer[env_ids] = self._uniform(n, self.spec.first_kick_s)
+        draws = self.env.rng.draws(env_ids)
+        self.kick_timer[env_ids] = draws.uniform(*self.spec.first_kick_s)
         self.kick_count[env_ids] = 0
         qpos = self.nominal.repeat(n, 1)
         qvel = torch.zeros(n, self.sim.qvel.shape[1], device=dev)
         fallen = torch.zeros(n, dtype=torch.bool, device=dev)
         if self.starts is not None:
-            fallen = torch.rand(n, generator=self.env.generator, device=dev) < self.spec.fallen_start_share
-            k = int(fallen.sum())
-            if k:
-                qpos[fallen], qvel[fallen] = self.starts.sample(k, self.env.generator)
+            fallen = draws.bernoulli(self.spec.fallen_start_share)
+            if fallen.any():
+                qpos[fallen], qvel[fallen] = self.starts.sample(draws.subset(fallen))
         self.started_fallen[env_ids] = fallen
         return qpos, qvel
 
@@ -340,15 +333,15 @@ class RecoveryTask:
             self._kick(ids)
         if kick.any():
             k = kick.nonzero().squeeze(-1)
-            self.kick_timer[k] += self._uniform(k.numel(), self.spec.kick_interval_s)
+            self.kick_timer[k] += self.env.rng.draws(k).uniform(*self.spec.kick_interval_s)
 
     def _kick(self, ids: Tensor) -> None:
-        n, g, dev = ids.numel(), self.env.generator, self.env.device
+        draws = self.env.rng.draws(ids)
         if self.spec.kick_choice == "alternate":
             which = self.kick_count[ids] % len(self.spec.kicks)
         else:
-            which = torch.randint(len(self.spec.kicks), (n,), generator=g, device=dev)
-        sign = torch.where(torch.rand(n, generator=g, device=dev) < 0.5, -1.0, 1.0)
+            which = draws.randint(len(self.spec.kicks))
+        sign = torch.where(draws.bernoulli(0.5), -1.0, 1.0)
         speed = self.kick_speed[which] * self.kick_scale()
         dv = kick_velocity(self.kick_axis[which], speed, sign, yaw(self.sim.qpos[ids, 3:7]))
         self.kick_count[ids] += 1

@@ -137,10 +137,11 @@ class TrackingTask:
     # --- episodes --------------------------------------------------------------------
     def reset(self, env_ids: Tensor) -> tuple[Tensor, Tensor]:
         self.lib.update_failures(self.clip[env_ids], self.frame[env_ids], self._failed[env_ids])
-        clip, frame = self.lib.sample(env_ids.numel(), self.env.generator)
+        draws = self.env.rng.draws(env_ids)
+        clip, frame = self.lib.sample(draws)
         self.clip[env_ids], self.frame[env_ids] = clip, frame
         self._ref = self._target = None
-        return self.lib.rsi(clip, frame, generator=self.env.generator)
+        return self.lib.rsi(clip, frame, draws=draws)
 
     def state_dict(self) -> dict[str, Tensor]:
         """What a resumed training run carries over: the adaptive sampler's failure EMA per bin (B,)."""

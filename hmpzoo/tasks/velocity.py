@@ -19,10 +19,10 @@ from hmpzoo.eval.metrics import is_fallen, tilt_rad
 from hmpzoo.specs.base import Spec
 from hmpzoo.tasks.curriculum import curriculum_level
 from hmpzoo.utils.quat import projected_gravity, rotate_inverse
-from hmpzoo.utils.tensors import uniform
 
 if TYPE_CHECKING:
     from hmpzoo.envs.env import LocomotionEnv
+    from hmpzoo.envs.random import Draws
 
 Range = tuple[float, float]
 
@@ -65,6 +65,15 @@ def lerp_commands(a: CommandRange, b: CommandRange, level: float) -> CommandRang
     return CommandRange(**{k: lerp_range(getattr(a, k), getattr(b, k), level) for k in ("vx", "vy", "wz")})
 
 
+def sample_commands(r: CommandRange, standing_share: float, draws: Draws) -> Tensor:
+    """(n, 3) [vx*, vy*, wz*] uniform in the range, one row per env of `draws`; a share `standing_share`
+    set to exactly zero."""
+    c = draws.uniform((r.vx[0], r.vy[0], r.wz[0]), (r.vx[1], r.vy[1], r.wz[1]))
+    if standing_share > 0:
+        c[draws.bernoulli(standing_share)] = 0.0
+    return c
+
+
 def base_velocity(qpos: Tensor, qvel: Tensor) -> tuple[Tensor, Tensor]:
     """Planar linear velocity (N, 2) and yaw rate (N,) in the base frame. qpos (N, 36), qvel (N, 35)."""
     lin_b = rotate_inverse(qpos[:, 3:7], qvel[:, :3])
@@ -105,12 +114,9 @@ class VelocityTask:
         return lerp_commands(self.spec.initial, self.spec.final, self.level)
 
     def resample(self, env_ids: Tensor) -> None:
-        r, g, n = self.command_range(), self.env.generator, env_ids.numel()
-        command = uniform((r.vx[0], r.vy[0], r.wz[0]), (r.vx[1], r.vy[1], r.wz[1]), n, g, self.env.device)
-        if self.spec.standing_share > 0:
-            stand = torch.rand(n, generator=g, device=self.env.device) < self.spec.standing_share
-            command[stand] = 0.0
-        self.command[env_ids] = command
+        """New commands for `env_ids` (n,) from the current curriculum range."""
+        self.command[env_ids] = sample_commands(self.command_range(), self.spec.standing_share,
+                                                self.env.rng.draws(env_ids))  # fmt: skip
         self.timer[env_ids] = self.spec.resample_s
 
     def reset(self, env_ids: Tensor) -> tuple[Tensor, Tensor]:

@@ -16,10 +16,3 @@ from torch import Tensor
 def const(values: tuple[float, ...], device: torch.device | str, dtype: torch.dtype = torch.float32) -> Tensor:
     """(len(values),) tensor on `device`; shared between callers: never write into it."""
     return torch.tensor(values, dtype=dtype, device=device)
-
-
-def uniform(lo: tuple[float, ...], hi: tuple[float, ...], n: int, generator: torch.Generator | None,
-            device: torch.device | str) -> Tensor:  # fmt: skip
-    """(n, k) draws, column j uniform in [lo[j], hi[j])."""
-    lo_t, hi_t = const(lo, device), const(hi, device)
-    return lo_t + (hi_t - lo_t) * torch.rand(n, len(lo), generator=generator, device=device)

@@ -6,7 +6,7 @@
 # The policy reference is the HMP folder (runs/NAME/hmp); its expert is the expert/ folder beside it.
 kind: protocol
 name: codebook
-version: "1"
+version: "2"
 description: >
   1,024 expert rollouts x 30 s on the motion set; the HMP with its reference
   encoder encodes every step. Rows: per rollout (latent norms, action MSE against

@@ -2,7 +2,7 @@
 # Paper: a goal every 1.4 s, mean speed about 2 m/s, falls 4.2 %.
 kind: protocol
 name: navigation
-version: "1"
+version: "2"
 description: >
   1,024 rollouts x 30 s; rollout i follows goal sequence i mod 3 (slalom, circle,
   high-curvature zigzag), goals given one at a time in the start frame; a goal is

@@ -2,7 +2,7 @@
 # Paper: 98 % of falls recovered, upright again in 1.5 +/- 0.6 s.
 kind: protocol
 name: recovery
-version: "1"
+version: "2"
 description: >
   1,024 rollouts x 30 s of velocity tracking; every 5 s (from t = 5 s) an
   instantaneous base-velocity change of 5 m/s sagittal or 3 m/s lateral (axis and

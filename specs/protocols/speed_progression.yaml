@@ -4,7 +4,7 @@
 # One result per policy (one active depth); the report overlays several results.
 kind: protocol
 name: speed_progression
-version: "1"
+version: "2"
 description: >
   1,024 rollouts; commanded forward speed v* = 0, 0.5, ..., 3.0 m/s along a fixed
   world heading, each held 5 s; yaw-rate command from a proportional heading

@@ -3,7 +3,7 @@
 # action norm 7.25 vs 7.20, action rate 0.93 vs 0.92.
 kind: protocol
 name: tracking_fidelity
-version: "1"
+version: "2"
 description: >
   1,024 rollouts x 30 s tracking clips of a motion set from sampled reference
   states; errors against the reference re-anchored on the robot's torso, over the

@@ -2,7 +2,7 @@
 # Paper (RT, M_act 8): lin RMSE 0.46 +/- 0.15 m/s, ang RMSE 1.03 +/- 0.46 rad/s, falls 2.1 %.
 kind: protocol
 name: velocity_tracking
-version: "1"
+version: "2"
 description: >
   1,024 rollouts x 30 s of random velocity commands in the final training range,
   no noise, pushes or randomization. Falls (torso tilt > 70 deg) end a rollout's

@@ -1,6 +1,6 @@
 """Several ranks on the CPU (gloo, two processes): training keeps the ranks' models bitwise identical, the
 RVQ and normalisers reduce their statistics over the ranks, and a sharded evaluation equals the merge of
-the single-process runs of its shards (rows and aggregates), agreeing with the one-process run within CIs.
+the one-process run of all its envs row for row and in its aggregates.
 
 Ranks are started with `torch.multiprocessing` (spawn) calling the library, and with torchrun
 (`python -m torch.distributed.run`) calling the CLI. Workers write what they saw to JSON files.
@@ -217,50 +217,42 @@ def _torchrun(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=env, timeout=180)
 
 
-def test_sharded_eval_equals_its_shards_and_agrees_with_one_process(tmp_path: Path) -> None:
+def test_sharded_eval_equals_the_one_process_run(tmp_path: Path) -> None:
     from hmpzoo.eval.protocol import load_protocol
-    from hmpzoo.eval.results import Table, make_result, read_result
+    from hmpzoo.eval.results import read_result
     from hmpzoo.eval.runner import run_protocol
+    from hmpzoo.models.joint_policy import JointPolicy, JointPolicySpec
     from hmpzoo.sim.config import SimSpec
     from hmpzoo.specs.run import RunSpec
 
+    # a random joint-space policy: its actions depend on each env's command, so the envs fall at different
+    # steps and are reset by the env, each drawing for itself: what one shared random stream could not shard
+    torch.manual_seed(0)
+    policy = JointPolicy(JointPolicySpec(hidden_dims=(32, 16), critic_dims=(16,)).expert_spec(), obs_dim=93,
+                         command_dim=3, action_dim=29)  # fmt: skip
+    policy.contract = {"training": {"task": "velocity (random init, untrained)"}}
+    policy.save_pretrained(tmp_path / "policy")
     proto = tmp_path / "vt_tiny.yaml"
     proto.write_text(f"extends: {ROOT / 'specs/protocols/velocity_tracking.yaml'}\nname: vt_tiny\nnum_envs: 4\n"
-                     "duration_s: 1.0\nbootstrap: {n_resamples: 500}\n")  # fmt: skip
+                     "duration_s: 3.0\nvelocity_tracking: {commands: {resample_s: 1.0}}\n"
+                     "bootstrap: {n_resamples: 500}\n")  # fmt: skip
     spec = tmp_path / "e.yaml"
     spec.write_text(f"kind: eval\nname: e\nsim: {{backend: mujoco, device: cpu, threads: 1}}\nprotocols: [{proto}]\n"
-                    f"policies: [builtin:hold_current]\nout_dir: {tmp_path / 'out'}\nreport: false\n")  # fmt: skip
+                    f"policies: [{tmp_path / 'policy'}]\nout_dir: {tmp_path / 'out'}\nreport: false\n")  # fmt: skip
     r = _torchrun("eval", str(spec))
     assert r.returncode == 0, r.stderr[-3000:]
     written = sorted((tmp_path / "out").rglob("result.json"))
     assert len(written) == 1 and r.stdout.count("wrote") == 1  # rank 0 alone printed and wrote
     sharded = read_result(written[0])
-    assert sharded.provenance.seeds == [1, 2] and "sharded over 2 ranks" in sharded.notes
+    assert sharded.provenance.seeds == [1] and "sharded over 2 ranks" in sharded.notes
 
-    # the same shards, each run here in one process: rank r = seed 1 + r, 2 envs, env indices + 2 r
-    protocol = load_protocol(proto)
-    run = RunSpec(sim=SimSpec(threads=1))
-    shards = [run_protocol(protocol.model_copy(update={"num_envs": 2, "seed": 1 + k}), "builtin:hold_current", run)
-              for k in range(WORLD)]  # fmt: skip
-    episodes = [{**row, "env": row["env"] + 2 * k} for k, s in enumerate(shards) for row in s.tables["episodes"].rows]
-    assert sharded.tables["episodes"].rows == episodes
-    assert [row["env"] for row in episodes] == [0, 1, 2, 3] and [row["seed"] for row in episodes] == [1, 1, 2, 2]
-    segments = [row for s in shards for row in s.tables["segments"].rows]
-    assert sharded.tables["segments"].rows == segments
-    columns = {name: t.columns for name, t in shards[0].tables.items()}
-    merged = make_result(protocol, {"episodes": Table(columns=columns["episodes"], rows=episodes),
-                                    "segments": Table(columns=columns["segments"], rows=segments)},
-                         sharded.provenance, sharded.label)  # fmt: skip
-    assert [a.model_dump() for a in sharded.aggregates] == [a.model_dump() for a in merged.aggregates]
-
-    # one process, all 4 envs, seed 1: other draws (module docstring of hmpzoo.eval.runner), the same
-    # experiment: every aggregate of each run lies within the other's 95% CI
-    single = run_protocol(protocol, "builtin:hold_current", run)
-    assert single.tables["episodes"].rows != sharded.tables["episodes"].rows
-    for a, b in zip(sharded.aggregates, single.aggregates, strict=True):
-        assert a.name == b.name and a.n == b.n == 4
-        for x, y in ((a, b), (b, a)):
-            assert y.ci_low - 1e-9 <= x.value <= y.ci_high + 1e-9, (x.name, x.value, y.ci_low, y.ci_high)
+    single = run_protocol(load_protocol(proto), str(tmp_path / "policy"), RunSpec(sim=SimSpec(threads=1)))
+    episodes = single.tables["episodes"].rows
+    assert [row["env"] for row in episodes] == [0, 1, 2, 3] and any(row["fell"] for row in episodes)
+    assert len({row["survived_s"] for row in episodes}) > 1, episodes  # they fell at different steps
+    for name in ("episodes", "segments"):
+        assert sharded.tables[name].rows == single.tables[name].rows, name
+    assert [a.model_dump() for a in sharded.aggregates] == [a.model_dump() for a in single.aggregates]
 
 
 def test_cli_train_under_torchrun(tmp_path: Path) -> None:
@@ -286,12 +278,10 @@ def test_merge_shards_orders_rows_as_one_process_writes_them() -> None:
     def speed(seed: int) -> Table:  # two rows an env (v* = 0, then v* = 1), as speed_progression writes them
         return Table(columns=cols, rows=[{"env": e, "v": 10.0 * seed + v} for v in (0.0, 1.0) for e in range(2)])
 
-    pooled = Table(columns=[Column(name="x", type="float")], rows=[{"x": 1.0}])
-    merged = merge_shards([{"speed": speed(0), "seg": pooled}, {"speed": speed(1), "seg": pooled}], 2,
-                          frozenset({"seg"}))  # fmt: skip
+    merged = merge_shards([{"speed": speed(0)}, {"speed": speed(1)}], 2)
     assert [(r["env"], r["v"]) for r in merged["speed"].rows] == [(0, 0.0), (1, 0.0), (2, 10.0), (3, 10.0),
                                                                  (0, 1.0), (1, 1.0), (2, 11.0), (3, 11.0)]  # fmt: skip
-    assert merged["seg"].rows == [{"x": 1.0}, {"x": 1.0}]
+    pooled = Table(columns=[Column(name="x", type="float")], rows=[{"x": 1.0}])
     with pytest.raises(ValueError, match="no env column"):
         merge_shards([{"seg": pooled}, {"seg": pooled}], 2)
     with pytest.raises(ValueError, match="outside 0..1"):

@@ -15,6 +15,7 @@ import torch
 
 from hmpzoo.assets.config import RobotSpec
 from hmpzoo.assets.robot import Robot
+from hmpzoo.envs.random import EnvRandom
 from hmpzoo.motion import formats
 from hmpzoo.motion.clip import MotionError
 from hmpzoo.motion.convert import fk_error_m, from_mjlab_arrays
@@ -65,9 +66,10 @@ def test_the_set_loads_into_the_library(robot: Robot, clip_dir: Path) -> None:
     lib = MotionLibrary.from_spec(SPEC, robot, device="cpu")
     assert lib.num_clips == 18 and not lib.synthetic
     assert lib.total_frames == 9992
-    ids, frames = lib.sample(4096, generator=torch.Generator().manual_seed(0))
+    draws = EnvRandom(0, 4096).all()
+    ids, frames = lib.sample(draws)
     m = lib.command(ids, frames)
-    qpos, qvel = lib.rsi(ids, frames, generator=torch.Generator().manual_seed(0))
+    qpos, qvel = lib.rsi(ids, frames, draws=draws)
     assert m.shape == (4096, 64) and torch.isfinite(m).all()
     assert torch.isfinite(qpos).all() and torch.isfinite(qvel).all()
     # the fall-and-get-up clip (a quarter of the time) has the base far below standing height

@@ -11,6 +11,7 @@ import torch
 from hmpzoo.assets import g1
 from hmpzoo.assets.config import RobotSpec
 from hmpzoo.assets.robot import Robot
+from hmpzoo.envs.random import EnvRandom
 from hmpzoo.motion.clip import Clip, MotionError, kinematics_hash
 from hmpzoo.motion.command import COMMAND_DIM, COMMAND_SLICES
 from hmpzoo.motion.config import AdaptiveSamplingSpec, MotionSamplingSpec, ResetNoiseSpec, SyntheticSource
@@ -99,13 +100,13 @@ def synthetic_clips(robot: Robot) -> list[Clip]:
 
 def test_rsi_without_and_with_noise(robot: Robot, synthetic_clips: list[Clip]) -> None:
     lib = MotionLibrary(synthetic_clips, robot)
-    ids, frames = lib.sample(2000, generator=torch.Generator().manual_seed(0))
+    ids, frames = lib.sample(EnvRandom(0, 2000).all())
     ref = lib.state(ids, frames)
     qpos, qvel = lib.rsi(ids, frames, noise=ResetNoiseSpec(enabled=False))
     torch.testing.assert_close(qpos, ref.qpos)
     torch.testing.assert_close(qvel, ref.qvel)
     noise = ResetNoiseSpec()
-    qpos, qvel = lib.rsi(ids, frames, generator=torch.Generator().manual_seed(1))
+    qpos, qvel = lib.rsi(ids, frames, draws=EnvRandom(1, 2000).all())
     dp = qpos[:, :3] - ref.qpos[:, :3]
     assert (dp[:, 0].abs() <= 0.05 + 1e-6).all() and (dp[:, 2].abs() <= 0.01 + 1e-6).all()
     assert dp[:, 0].abs().max() > 0.04  # the noise is there
@@ -124,13 +125,13 @@ def test_rsi_without_and_with_noise(robot: Robot, synthetic_clips: list[Clip]) -
 def test_sampling_follows_clip_weights(robot: Robot, synthetic_clips: list[Clip]) -> None:
     short = synthetic_clips[0]
     long = to_clip(synthetic_set(robot, SyntheticSource(type="synthetic", num_clips=1, duration_s=12.0))[0], robot)
-    g = torch.Generator().manual_seed(0)
+    g = EnvRandom(0, 40000).all()
     by_clip = MotionLibrary([short, long], robot, weights=[1.0, 3.0], sample_by="clip")
-    ids, frames = by_clip.sample(40000, generator=g)
+    ids, frames = by_clip.sample(g)
     assert abs((ids == 1).float().mean().item() - 0.75) < 0.01
     assert (frames >= 0).all() and (frames < by_clip.num_frames[ids]).all()
     by_time = MotionLibrary([short, long], robot)  # uniform in time: 201 vs 601 frames
-    ids, _ = by_time.sample(40000, generator=g)
+    ids, _ = by_time.sample(g)
     assert abs((ids == 1).float().mean().item() - 601 / 802) < 0.01
 
 
@@ -160,7 +161,7 @@ def test_adaptive_sampling_moves_toward_failing_bins(robot: Robot, synthetic_cli
     floor = 0.1 / s.num_bins
     torch.testing.assert_close(p[9] / p[8], base[9] / base[8])  # both at the floor: ratio as in base
     assert s.scores()[9] == pytest.approx(floor)
-    ids, frames = lib.sample(50000, generator=torch.Generator().manual_seed(0))
+    ids, frames = lib.sample(EnvRandom(0, 50000).all())
     hit = (s.bin_of(ids, frames) == b).float().mean().item()
     assert abs(hit - p[b].item()) < 0.01
     # without failures the EMA decays and sampling returns toward the base

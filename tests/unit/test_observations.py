@@ -23,7 +23,7 @@ def test_noise_is_bounded_and_spares_the_action() -> None:
     scale = noise_scale(NoiseSpec())
     assert scale.shape == (PROPRIO_DIM,) and (scale[-29:] == 0).all()
     p = torch.zeros(10000, PROPRIO_DIM)
-    noisy = add_noise(p, scale, torch.Generator().manual_seed(0))
+    noisy = add_noise(p, scale, torch.rand(p.shape, generator=torch.Generator().manual_seed(0)))
     assert (noisy.abs() <= scale + 1e-7).all()
     assert (noisy[:, :3].abs().max(0).values > 0.9 * scale[:3]).all()  # fills its range
     assert (noisy[:, -29:] == 0).all()

@@ -52,7 +52,7 @@ def test_approach_speed_sign_and_clip() -> None:
 
 
 def test_ring_samples_cover_the_ring_uniformly_by_area() -> None:
-    x = sample_ring(20000, 1.0, 5.0, torch.Generator().manual_seed(0))
+    x = sample_ring(torch.rand(20000, 2, generator=torch.Generator().manual_seed(0)), 1.0, 5.0)
     r = x.norm(dim=-1)
     assert r.min() >= 1.0 - 1e-5 and r.max() <= 5.0 + 1e-5
     assert (r**2).mean().item() == pytest.approx(13.0, rel=0.02)  # E[r^2] = (1 + 25) / 2 when uniform in area

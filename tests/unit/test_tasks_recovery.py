@@ -14,6 +14,7 @@ from hmpzoo.assets.config import RobotSpec
 from hmpzoo.assets.robot import Robot
 from hmpzoo.envs.config import NoiseSpec, RandomizationSpec
 from hmpzoo.envs.env import LocomotionEnv
+from hmpzoo.envs.random import EnvRandom
 from hmpzoo.eval.metrics import tilt_rad
 from hmpzoo.motion.convert import RootTrajectory, to_clip
 from hmpzoo.motion.library import MotionLibrary
@@ -29,10 +30,9 @@ from hmpzoo.tasks.recovery import (
     kick_velocity,
     lowest_collision_point_m,
     lying_qpos,
-    sample_commands,
     upright_reward,
 )
-from hmpzoo.tasks.velocity import CommandRange
+from hmpzoo.tasks.velocity import CommandRange, sample_commands
 from hmpzoo.utils.quat import from_rpy, rotate
 
 
@@ -73,7 +73,7 @@ def test_upright_reward_values() -> None:
 
 def test_sample_commands_range_and_standing_share() -> None:
     r = CommandRange(vx=(-1.0, 3.0), vy=(-0.5, 0.5), wz=(1.0, 2.0))
-    c = sample_commands(r, 10000, 0.25, torch.Generator().manual_seed(0), "cpu")
+    c = sample_commands(r, 0.25, EnvRandom(0, 10000).all())
     moving = c[(c != 0).any(-1)]
     assert (c == 0).all(-1).float().mean().item() == pytest.approx(0.25, abs=0.02)
     lo, hi = torch.tensor([-1.0, -0.5, 1.0]), torch.tensor([3.0, 0.5, 2.0])
@@ -92,7 +92,7 @@ def test_lying_pose_faces_and_clearance(robot: Robot) -> None:
     spec = RecoveryTaskSpec(lying_clearance_m=0.03)
     starts = FallenStarts(spec, robot, None, "cpu")
     assert starts.source == "lying"
-    qpos, qvel = starts.sample(64, torch.Generator().manual_seed(1))
+    qpos, qvel = starts.sample(EnvRandom(1, 64).all())
     assert qvel.abs().sum() == 0 and (tilt_rad(quat_w=qpos[:, 3:7]) > math.radians(80)).all()
     for i in range(4):  # roll noise moves the lowest point by a few cm at most
         assert lowest_collision_point_m(robot.model, qpos[i].double().numpy()) == pytest.approx(0.03, abs=0.05)
@@ -124,7 +124,7 @@ def test_reference_fallen_frames_come_from_fall_clips_only(robot: Robot) -> None
     assert starts.source == "reference"
     expect = [(1, f) for f in range(31) if pitch[f] > 70.0 + 1e-6 or height[f] < 0.35]
     assert [tuple(x) for x in starts.frames.tolist()] == expect
-    qpos, qvel = starts.sample(16, torch.Generator().manual_seed(0))
+    qpos, qvel = starts.sample(EnvRandom(0, 16).all())
     assert (qpos[:, :2] == 0).all() and qpos.shape == (16, 36) and qvel.shape == (16, 35)
     assert ((tilt_rad(quat_w=qpos[:, 3:7]) > math.radians(55)) | (qpos[:, 2] < 0.45)).all()  # fallen, up to RSI noise
 
