@@ -13,7 +13,7 @@ r^(m+1) = r^(m) - e^(m)); y_hat = sum of the chosen codes of the active stages.
 - Dead codes: after each EMA update, a code whose EMA cluster size c_k has
   fallen below `dead_code_threshold` (in assignments per update; 0 disables the
   rule) is re-initialised from a random residual of the current batch at that
-  stage, with c_k = 1, s_k = e_k. A revived code that is never chosen decays back
+  stage (drawn with replacement), with c_k = 1, s_k = e_k. A revived code that is never chosen decays back
   below the threshold after ln(1/threshold)/(1 - decay) updates (230 at the defaults).
 - Quantizer dropout: one M' ~ U{1..M} per training forward; stages > M' are
   skipped (their indices are -1, they get no EMA update). Evaluation uses all M.
@@ -198,22 +198,13 @@ class ResidualVQ(nn.Module):
         depth = self.sample_depth() if depth is None else int(depth)
         if not 1 <= depth <= M:
             raise ValueError(f"depth must be in 1..{M}, got {depth}")
-        update = self.training
         N = y.shape[0]
+        update = self.training
         sync = update and self.synchronized and distributed.is_initialized()
-        n_total = N * distributed.world_size() if sync else N  # samples behind the counts
-        nan = float("nan")
-        indices = torch.full((N, M), -1, dtype=torch.long, device=y.device)
-        codes: list[Tensor] = []
-        norms = torch.full((M + 1,), nan, device=y.device)
-        perplexity = torch.full((M,), nan, device=y.device)
-        usage = torch.full((M,), nan, device=y.device)
-        revived = torch.zeros(M, dtype=torch.long, device=y.device)
         commit = y.new_zeros(())
         yhat: Tensor | None = None
         residual = y
-        with torch.no_grad():
-            norms[0] = y.norm(dim=-1).mean()
+        inputs, chosen, codes = [], [], []  # per active stage: its input r^(m) (detached), indices, codes
         for m in range(depth):
             u = residual
             if update and not self._ready and not bool(self.initialised[m]):
@@ -225,20 +216,36 @@ class ResidualVQ(nn.Module):
             yhat = q if yhat is None else yhat + q  # the order `lookup` sums in
             commit = commit + (u - e).pow(2).mean()
             residual = u - e
+            inputs.append(u.detach())
+            chosen.append(idx)
             codes.append(e)
-            with torch.no_grad():
-                indices[:, m] = idx
-                norms[m + 1] = residual.norm(dim=-1).mean()
-                counts = torch.bincount(idx, minlength=K).to(torch.float32)
-                if sync:
-                    distributed.all_reduce_sum_(counts)
-                p = counts / n_total
-                perplexity[m] = torch.exp(-(p * torch.log(p.clamp_min(1e-30))).sum())
-                usage[m] = (counts > 0).float().mean()
-                if update:
-                    revived[m] = self._ema_update(m, u.detach(), idx, counts, sync)
         if update and not self._ready:
             self._ready = bool(self.initialised.all())
+        # Statistics and EMA updates of all active stages at once: stage m's update touches codebook m
+        # only, which no later stage reads, so deferring it past the loop changes nothing.
+        with torch.no_grad():
+            U, idx = torch.stack(inputs), torch.stack(chosen)  # (M', N, d), (M', N)
+            flat = (idx + torch.arange(depth, device=idx.device).unsqueeze(-1) * K).flatten()  # (M' N,)
+            ones = torch.ones_like(flat, dtype=torch.float32)
+            counts = torch.zeros(depth * K, device=y.device).index_add_(0, flat, ones).view(depth, K)  # (M', K)
+            # index_add_, not bincount: bincount syncs with the host on CUDA (it sizes its output)
+            if sync:
+                distributed.all_reduce_sum_(counts)
+            revived = torch.zeros(M, dtype=torch.long, device=y.device)
+            if update:
+                revived[:depth] = self._ema_update(U, flat, counts, sync)
+            n_total = counts[0].sum()  # samples behind the counts (all ranks')
+            nan = float("nan")
+            indices = torch.full((N, M), -1, dtype=torch.long, device=y.device)
+            indices[:, :depth] = idx.t()
+            norms = torch.full((M + 1,), nan, device=y.device)
+            norms[:depth] = U.norm(dim=-1).mean(-1)
+            norms[depth] = residual.detach().norm(dim=-1).mean()
+            p = counts / n_total
+            perplexity = torch.full((M,), nan, device=y.device)
+            perplexity[:depth] = torch.exp(-(p * torch.log(p.clamp_min(1e-30))).sum(-1))
+            usage = torch.full((M,), nan, device=y.device)
+            usage[:depth] = (counts > 0).float().mean(-1)
         return RVQOutput(
             yhat=yhat,
             indices=indices,
@@ -277,11 +284,12 @@ class ResidualVQ(nn.Module):
     def _nearest(u: Tensor, codebook: Tensor, chunk: int = 1024) -> Tensor:
         """argmin_k |u - e_k|^2 = argmax_k (2 u.e_k - |e_k|^2). u: (N, d), codebook: (K, d) -> (N,).
 
-        Rows go in chunks so that the (chunk, K) score matrix stays in cache (2x faster on CPU).
+        On the CPU rows go in chunks so that the (chunk, K) score matrix stays in cache (2x faster); on a GPU
+        in one product (fewer kernels).
         """
         cb = codebook.to(u.dtype)
         neg_sq, cbt = -(cb * cb).sum(-1), cb.t()
-        if u.shape[0] <= chunk:
+        if u.shape[0] <= chunk or u.device.type != "cpu":
             return torch.addmm(neg_sq, u, cbt, alpha=2.0).max(dim=-1).indices
         return torch.cat([torch.addmm(neg_sq, x, cbt, alpha=2.0).max(dim=-1).indices for x in u.split(chunk)])
 
@@ -302,30 +310,34 @@ class ResidualVQ(nn.Module):
         self.initialised[m] = True
 
     @torch.no_grad()
-    def _ema_update(self, m: int, u: Tensor, idx: Tensor, counts: Tensor, sync: bool = False) -> Tensor:
-        """One EMA step of stage m from residuals u (N, d) assigned to idx (N,); returns #revived.
+    def _ema_update(self, U: Tensor, flat: Tensor, counts: Tensor, sync: bool = False) -> Tensor:
+        """One EMA step of the first M' stages; returns the dead codes revived per stage (M',).
 
-        sync: counts (K,) are already summed over the ranks; the sums are summed here, and refills are
-        rank 0's residuals.
+        U: (M', N, d) each stage's input residuals; flat: (M' N,) their codes as m * K + k; counts: (M', K)
+        assignments (already summed over the ranks when `sync`; the sums are summed here, and refills are
+        rank 0's residuals).
         """
         spec = self.spec
-        decay = spec.decay
-        sums = torch.zeros_like(self.embed_sum[m]).index_add_(0, idx, u.to(self.embed_sum.dtype))
+        depth, N, d = U.shape
+        K, decay, a = spec.codes, spec.decay, slice(0, depth)
+        sums = torch.zeros(depth * K, d, dtype=self.embed_sum.dtype, device=U.device)
+        sums = sums.index_add_(0, flat, U.flatten(0, 1).to(sums.dtype)).view(depth, K, d)
         if sync:
             distributed.all_reduce_sum_(sums)
-        self.cluster_size[m].mul_(decay).add_(counts.to(self.cluster_size.dtype), alpha=1.0 - decay)
-        self.embed_sum[m].mul_(decay).add_(sums, alpha=1.0 - decay)
-        c = self.cluster_size[m]
-        n = c.sum()
-        smoothed = (c + spec.laplace_eps) / (n + spec.codes * spec.laplace_eps) * n
-        self.embed[m] = self.embed_sum[m] / smoothed.unsqueeze(-1)
+        self.cluster_size[a].mul_(decay).add_(counts.to(self.cluster_size.dtype), alpha=1.0 - decay)
+        self.embed_sum[a].mul_(decay).add_(sums, alpha=1.0 - decay)
+        c = self.cluster_size[a]
+        n = c.sum(-1, keepdim=True)
+        smoothed = (c + spec.laplace_eps) / (n + K * spec.laplace_eps) * n
+        self.embed[a] = self.embed_sum[a] / smoothed.unsqueeze(-1)
         if spec.dead_code_threshold <= 0.0:
-            return torch.zeros((), dtype=torch.long, device=u.device)
-        dead = c < spec.dead_code_threshold  # (K,); applied with where: no device sync
-        fresh = self._sample(u, spec.codes)
+            return torch.zeros(depth, dtype=torch.long, device=U.device)
+        dead = (c < spec.dead_code_threshold).unsqueeze(-1)  # (M', K, 1); applied with where: no device sync
+        pick = torch.randint(0, N, (depth, K), device=U.device)  # a random residual of the stage, per code
+        fresh = U[torch.arange(depth, device=U.device).unsqueeze(-1), pick].to(self.embed.dtype)  # (M', K, d)
         if sync:
             distributed.broadcast_(fresh)
-        self.embed[m] = torch.where(dead.unsqueeze(-1), fresh, self.embed[m])
-        self.embed_sum[m] = torch.where(dead.unsqueeze(-1), fresh, self.embed_sum[m])
-        self.cluster_size[m] = torch.where(dead, torch.ones_like(c), c)
-        return dead.sum()
+        self.embed[a] = torch.where(dead, fresh, self.embed[a])
+        self.embed_sum[a] = torch.where(dead, fresh, self.embed_sum[a])
+        self.cluster_size[a] = torch.where(dead.squeeze(-1), torch.ones_like(c), c)
+        return dead.sum((1, 2))
