@@ -22,9 +22,15 @@ def read_log(path: Path) -> dict[str, list[float]]:
     return cols
 
 
+def devices(path: Path) -> list[str]:
+    """The `device` column's distinct values, in order of first appearance (the cards a run trained on)."""
+    with open(path, newline="") as f:
+        return list(dict.fromkeys(r["device"] for r in csv.DictReader(f) if r.get("device")))
+
+
 def plot_training_log(log_csv: Path, png: Path, title: str = "") -> Path:
     """Four panels against the iteration: reward per step (mean over the rollout), episode length, reward terms,
-    env steps/s."""
+    env steps/s. The title ends with the cards of the log's `device` column."""
     c = read_log(log_csv)
     it = c["iteration"]
     fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True, layout="constrained")
@@ -40,5 +46,6 @@ def plot_training_log(log_csv: Path, png: Path, title: str = "") -> Path:
     ax[1, 1].set_ylabel("env steps / s")
     for a in ax[1]:
         a.set_xlabel("PPO iteration")
-    fig.suptitle(title or log_csv.parent.name)
+    cards = devices(log_csv)
+    fig.suptitle(" · ".join([title or log_csv.parent.name, *([", ".join(cards)] if cards else [])]))
     return save_figure(fig, png)
