@@ -41,6 +41,8 @@ def train_cmd(
             f"[green]ok[/] {s.run_dir}: iterations {s.first_iteration} -> {s.last_iteration} "
             f"in {s.wall_s:.0f} s ({s.steps_per_s:,.0f} env steps/s{on})"
         )
+        if s.warmup_steps:
+            Console(stderr=True).print(f"resumed after a warm-up of {s.warmup_steps} env steps (no learning)")
         if s.not_restored:
             Console(stderr=True).print(f"[yellow]note[/] the resumed state held no {', '.join(s.not_restored)} "
                                        "state (written before it was saved): that part started fresh")  # fmt: skip

@@ -95,6 +95,7 @@ class ChunkSummary:
     steps_per_s: float
     state_sha256: str | None = None  # of this rank's trained models (`distributed.state_sha256`), same on all ranks
     not_restored: tuple[str, ...] = ()  # parts a resumed state lacked (written before they were saved): fresh
+    warmup_steps: int = 0  # env steps of the resume warm-up (`warm_up`)
 
 
 def device_name(device: torch.device) -> str:
@@ -149,6 +150,21 @@ def ppo_iteration(alg: PPO, env: LocomotionEnv, obs: TensorDict, num_steps: int)
     return Iteration(obs, float(last_reward), float(reward_sum) / num_steps, episode_logs, losses, tl - tc, tu - tl)
 
 
+def warm_up(alg: PPO, env: LocomotionEnv, obs: TensorDict, steps: int) -> TensorDict:
+    """Step every env `steps` times with the policy's sampled actions, storing and learning nothing.
+
+    A resumed chunk starts every env afresh at once; an unbroken run has its envs spread over their
+    episodes. One episode length of warm-up restarts every env at least once, in its own time, so the first
+    iteration after a resume sees the state distribution (and episode statistics) of an unbroken run.
+    """
+    with torch.inference_mode():
+        for _ in range(steps):
+            obs, _, dones, _ = env.step(alg.actor(obs, stochastic_output=True))
+            alg.actor.reset(dones)
+            alg.critic.reset(dones)
+    return obs
+
+
 def _now(device: torch.device | str) -> float:
     if torch.device(device).type == "cuda":
         torch.cuda.synchronize(device)
@@ -200,6 +216,11 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     env.desynchronize_timeouts()
     obs = env.get_observations()
     alg.train_mode()
+    warmup = 0
+    if start_it > 0 and it < end_it:
+        warmup_s = spec.resume_warmup_s if spec.resume_warmup_s is not None else spec.task.episode_length_s
+        warmup = round(warmup_s / env.dt)
+        obs = warm_up(alg, env, obs, warmup)
     with _progress(quiet or not main) as progress:
         task = progress.add_task("train", total=end_it, completed=start_it, info="")
         while it < end_it and not distributed.agree(deadline is not None and time.monotonic() >= deadline):
@@ -222,7 +243,7 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     digest = distributed.state_sha256({"actor": alg.actor, "critic": alg.critic})
     distributed.check_same(digest, "actor and critic")  # also: the state on disk is complete before any rank goes on
     env.sim.close()
-    return ChunkSummary(run_dir, start_it, it, wall, total_steps / max(wall, 1e-9), digest, not_restored)
+    return ChunkSummary(run_dir, start_it, it, wall, total_steps / max(wall, 1e-9), digest, not_restored, warmup)
 
 
 def _over_ranks(r: Iteration) -> Iteration:

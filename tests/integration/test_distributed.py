@@ -147,7 +147,7 @@ def _expert_spec(out: Path, iterations: int):
 
     return load_spec(TrainSpec, ROOT / "specs/train/expert_smoke_cpu.yaml",
                      [f"out_dir={out}", f"iterations={iterations}", "sim.num_envs=16", "sim.threads=1",
-                      f"task.motions={MOTIONS}"])  # fmt: skip
+                      "resume_warmup_s=0.1", f"task.motions={MOTIONS}"])  # fmt: skip
 
 
 def _distill_spec(out: Path):

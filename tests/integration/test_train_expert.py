@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def _spec(tmp_path: Path, iterations: int) -> TrainSpec:
     return load_spec(TrainSpec, ROOT / "specs/train/expert_smoke_cpu.yaml",
                      [f"out_dir={tmp_path}", f"iterations={iterations}", "sim.num_envs=32", "sim.threads=1",
-                      f"task.motions={ROOT / 'specs/motions/synthetic_tiny.yaml'}"])  # fmt: skip
+                      "resume_warmup_s=0.2", f"task.motions={ROOT / 'specs/motions/synthetic_tiny.yaml'}"])  # fmt: skip
 
 
 def _rows(run: Path) -> list[dict]:
@@ -46,7 +46,8 @@ def test_reward_rises_and_resume_continues(tmp_path: Path) -> None:
     env.sim.close()
 
     s2 = train(_spec(tmp_path, 10), resume=True, quiet=True)
-    assert (s2.first_iteration, s2.last_iteration) == (8, 10)
+    assert (s2.first_iteration, s2.last_iteration) == (8, 10) and s2.warmup_steps == 10  # 0.2 s at 50 Hz
+    assert s.warmup_steps == 0  # a fresh run has nothing to warm up
     assert [int(r["iteration"]) for r in _rows(s.run_dir)] == list(range(1, 11))
 
 
@@ -75,3 +76,16 @@ def test_resume_from_a_state_without_the_env_part_reports_it(tmp_path: Path) -> 
     s2 = train(_spec(tmp_path, 2), resume=True, quiet=True)
     assert s2.not_restored == ("env",) and (s2.first_iteration, s2.last_iteration) == (1, 2)
     assert "env.task.bin_failure_ema" in load_file(str(path))  # saved again by the resumed run
+
+
+def test_warm_up_steps_the_envs_and_stores_nothing(tmp_path: Path) -> None:
+    from hmpzoo.train.ppo import warm_up
+
+    env, alg, _ = build(_spec(tmp_path, 1))
+    obs = env.get_observations()
+    before = env.sim.qpos.clone()
+    obs = warm_up(alg, env, obs, 5)
+    assert alg.storage.step == 0  # nothing stored for learning
+    assert not torch.equal(env.sim.qpos, before) and (env.episode_length_buf > 0).any()
+    assert set(obs.keys()) == set(env.get_observations().keys())
+    env.sim.close()

@@ -66,7 +66,7 @@ def hmp_dir(tmp_path_factory) -> Path:
 def _spec(task: str, out: Path, hmp: Path, iterations: int = ITERATIONS, extra: tuple[str, ...] = ()) -> TrainSpec:
     return load_spec(TrainSpec, ROOT / f"specs/train/{task}_smoke_cpu.yaml",
                      [f"out_dir={out}", f"iterations={iterations}", "sim.num_envs=32", "sim.threads=1",
-                      f"policy.hmp={hmp}", "policy.estimator=rotation", "policy.active_depth=2",
+                      "resume_warmup_s=0.1", f"policy.hmp={hmp}", "policy.estimator=rotation", "policy.active_depth=2",
                       "policy.hidden_dims=[32, 32]", "policy.critic_dims=[32, 32]", *extra])  # fmt: skip
 
 
