@@ -67,6 +67,12 @@ PolicySpec = Annotated[
     | Annotated[JointPolicySpec, Tag("joint")],
     Discriminator(_policy_type),
 ]  # fmt: skip
+# One field of both training kinds (train, distill): see `hmpzoo.train.ppo.warm_up`.
+ResumeWarmupS = Annotated[
+    float | None,
+    Field(ge=0.0, description="env time a resumed chunk steps with its policy, learning nothing, before its first "
+          "iteration (default: one episode length; 0: none)"),
+]  # fmt: skip
 TaskSpec = Annotated[
     TrackingTaskSpec | VelocityTaskSpec | NavigationTaskSpec | RecoveryTaskSpec, Field(discriminator="name")
 ]
@@ -83,9 +89,7 @@ class TrainSpec(RunSpec):
     iterations: PositiveInt = Field(30_000, description="total PPO iterations (the paper: 30,000 for the expert)")
     save_interval: PositiveInt = Field(100, description="iterations between saves of the training state")
     out_dir: Path = Field(Path("runs"), description="runs are written to out_dir/name")
-    resume_warmup_s: float | None = Field(
-        None, ge=0.0, description="env time a resumed chunk steps with its policy, learning nothing, before its "
-        "first iteration (default: one episode length; 0: none)")  # fmt: skip
+    resume_warmup_s: ResumeWarmupS = None
 
     @model_validator(mode="after")
     def _task_fits_policy(self) -> TrainSpec:

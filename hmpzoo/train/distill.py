@@ -54,7 +54,7 @@ from hmpzoo.sim import make_sim
 from hmpzoo.tasks.tracking import TrackingTask
 from hmpzoo.train.distill_config import DistillSpec
 from hmpzoo.train.distill_loss import distill_loss_from_output, magnitude_weight
-from hmpzoo.train.ppo import ChunkSummary, _CsvLog, _progress, code_state, device_name
+from hmpzoo.train.ppo import ChunkSummary, _CsvLog, _progress, code_state, device_name, warm_up
 from hmpzoo.train.state import has_training_state, load_training_state, save_training_state, saved_iteration
 from hmpzoo.utils.files import atomic_write_bytes
 from hmpzoo.zoo.checkpoint import CONFIG_NAME, WEIGHTS_NAME
@@ -243,6 +243,9 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
     steps = spec.rollout_steps * env.num_envs * world  # all ranks' env steps an iteration
     t0, it, saved = time.monotonic(), start_it, start_it
     log = _CsvLog(run_dir / LOG_FILE) if main else None
+    warmup = 0
+    if start_it > 0 and it < end_it:
+        warmup = warm_up(env, lambda o: expert(o["proprio"], o["history"], o["command"]), spec.resume_warmup_s)
     with _progress(quiet or not main) as progress:
         bar = progress.add_task("distill", total=end_it, completed=start_it, info="")
         while it < end_it and not distributed.agree(deadline is not None and time.monotonic() >= deadline):
@@ -272,7 +275,7 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
     distributed.check_same(digest, "HMP students (weights and codebooks)")  # and the saves are complete
     env.sim.close()
     return ChunkSummary(run_dir, start_it, it, wall, (it - start_it) * steps / max(wall, 1e-9), digest,
-                        not_restored)  # fmt: skip
+                        not_restored, warmup)  # fmt: skip
 
 
 def _info(row: dict, stages: int) -> str:

@@ -19,6 +19,7 @@ from pydantic import Field, PositiveFloat, PositiveInt
 from hmpzoo.models.hmp import HMPSpec
 from hmpzoo.specs.run import RunSpec
 from hmpzoo.tasks.tracking import TrackingTaskSpec
+from hmpzoo.train.config import ResumeWarmupS
 from hmpzoo.train.distill_loss import DistillLossSpec
 
 
@@ -43,3 +44,4 @@ class DistillSpec(RunSpec):
         500, description="summary.json: losses averaged over this many last iterations (the paper: 500)"
     )
     out_dir: Path = Field(Path("runs"), description="runs are written to out_dir/name")
+    resume_warmup_s: ResumeWarmupS = None

@@ -25,6 +25,7 @@ import csv
 import io
 import platform
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +33,7 @@ import torch
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rsl_rl.algorithms import PPO
 from tensordict import TensorDict
+from torch import Tensor
 
 from hmpzoo import distributed
 from hmpzoo.envs.build import build_env
@@ -150,19 +152,20 @@ def ppo_iteration(alg: PPO, env: LocomotionEnv, obs: TensorDict, num_steps: int)
     return Iteration(obs, float(last_reward), float(reward_sum) / num_steps, episode_logs, losses, tl - tc, tu - tl)
 
 
-def warm_up(alg: PPO, env: LocomotionEnv, obs: TensorDict, steps: int) -> TensorDict:
-    """Step every env `steps` times with the policy's sampled actions, storing and learning nothing.
+def warm_up(env: LocomotionEnv, act: Callable[[TensorDict], Tensor], warmup_s: float | None) -> int:
+    """Step every env with `act`'s actions for `warmup_s` of env time (None: one episode length), storing
+    and learning nothing; returns the steps taken.
 
     A resumed chunk starts every env afresh at once; an unbroken run has its envs spread over their
     episodes. One episode length of warm-up restarts every env at least once, in its own time, so the first
     iteration after a resume sees the state distribution (and episode statistics) of an unbroken run.
     """
-    with torch.inference_mode():
+    steps = round((env.task.episode_length_s if warmup_s is None else warmup_s) / env.dt)
+    obs = env.get_observations()
+    with torch.no_grad():  # not inference mode: distillation's collection writes into the env's tensors after it
         for _ in range(steps):
-            obs, _, dones, _ = env.step(alg.actor(obs, stochastic_output=True))
-            alg.actor.reset(dones)
-            alg.critic.reset(dones)
-    return obs
+            obs, *_ = env.step(act(obs))
+    return steps
 
 
 def _now(device: torch.device | str) -> float:
@@ -214,13 +217,11 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     t0, it, total_steps = time.monotonic(), start_it, 0
     log = _CsvLog(run_dir / LOG_FILE) if main else None
     env.desynchronize_timeouts()
-    obs = env.get_observations()
     alg.train_mode()
     warmup = 0
     if start_it > 0 and it < end_it:
-        warmup_s = spec.resume_warmup_s if spec.resume_warmup_s is not None else spec.task.episode_length_s
-        warmup = round(warmup_s / env.dt)
-        obs = warm_up(alg, env, obs, warmup)
+        warmup = warm_up(env, lambda o: alg.actor(o, stochastic_output=True), spec.resume_warmup_s)
+    obs = env.get_observations()
     with _progress(quiet or not main) as progress:
         task = progress.add_task("train", total=end_it, completed=start_it, info="")
         while it < end_it and not distributed.agree(deadline is not None and time.monotonic() >= deadline):

@@ -37,7 +37,7 @@ def expert(tmp_path_factory) -> Path:
 def _spec(out: Path, expert: Path, *extra: str) -> DistillSpec:
     return load_spec(DistillSpec, ROOT / "specs/train/hmp_smoke_cpu.yaml",
                      [f"out_dir={out}", f"expert={expert}", "sim.threads=1", f"task.motions={MOTIONS}",
-                      *extra])  # fmt: skip
+                      "resume_warmup_s=0.1", *extra])  # fmt: skip
 
 
 def _rows(run: Path) -> list[dict]:
@@ -69,7 +69,7 @@ def test_action_loss_falls_and_resume_continues(tmp_path: Path, expert: Path) ->
     with pytest.raises(UserError, match="already holds a training state"):
         distill(_spec(tmp_path, expert, "iterations=8"), quiet=True)
     s2 = distill(_spec(tmp_path, expert, "iterations=8"), resume=True, quiet=True)
-    assert (s2.first_iteration, s2.last_iteration) == (6, 8)
+    assert (s2.first_iteration, s2.last_iteration, s2.warmup_steps) == (6, 8, 5)  # 0.1 s of expert warm-up
     rows = _rows(run)
     assert [int(r["iteration"]) for r in rows] == list(range(1, 9))
     # continued from the saved student: the loss does not jump back to its initial level

@@ -81,11 +81,11 @@ def test_resume_from_a_state_without_the_env_part_reports_it(tmp_path: Path) -> 
 def test_warm_up_steps_the_envs_and_stores_nothing(tmp_path: Path) -> None:
     from hmpzoo.train.ppo import warm_up
 
-    env, alg, _ = build(_spec(tmp_path, 1))
-    obs = env.get_observations()
+    spec = _spec(tmp_path, 1)
+    env, alg, _ = build(spec.model_copy(update={"task": spec.task.model_copy(update={"episode_length_s": 0.2})}))
     before = env.sim.qpos.clone()
-    obs = warm_up(alg, env, obs, 5)
+    assert warm_up(env, lambda o: alg.actor(o, stochastic_output=True), 0.1) == 5  # 0.1 s at 50 Hz
     assert alg.storage.step == 0  # nothing stored for learning
     assert not torch.equal(env.sim.qpos, before) and (env.episode_length_buf > 0).any()
-    assert set(obs.keys()) == set(env.get_observations().keys())
+    assert warm_up(env, lambda o: alg.actor(o, stochastic_output=True), None) == 10  # one 0.2 s episode
     env.sim.close()
