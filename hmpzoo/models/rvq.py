@@ -138,6 +138,20 @@ def quantize_estimate(u: Tensor, e: Tensor, estimator: str, eps: float = 1e-6) -
     return _RotationTrick.apply(u, e, eps)
 
 
+def estimates_by_stage(U: Tensor, E: Tensor, estimator: str, eps: float) -> tuple[tuple[Tensor, ...], Tensor]:
+    """Each stage's estimate (value: its code e; gradient in its input u by the estimator), (N, d) each, and
+    the commitment sum over stages of mean (u - e)^2, from inputs U and codes E (M', N, d), stage by stage."""
+    pairs = list(zip(U.unbind(0), E.unbind(0), strict=True))
+    commit = sum((u - e).pow(2).mean() for u, e in pairs)
+    return tuple(quantize_estimate(u, e, estimator, eps) for u, e in pairs), commit
+
+
+def estimates_batched(U: Tensor, E: Tensor, estimator: str, eps: float) -> tuple[tuple[Tensor, ...], Tensor]:
+    """The same as `estimates_by_stage` in one call over all M' N rows (equal values; sums may round apart)."""
+    q = quantize_estimate(U.flatten(0, 1), E.flatten(0, 1), estimator, eps).view_as(U).unbind(0)
+    return q, (U - E).pow(2).mean((1, 2)).sum()
+
+
 @dataclass
 class RVQOutput:
     """What one quantizer forward gives. N: batch, M: stages, d: dim; depth: active stages M'."""
@@ -201,10 +215,8 @@ class ResidualVQ(nn.Module):
         N = y.shape[0]
         update = self.training
         sync = update and self.synchronized and distributed.is_initialized()
-        commit = y.new_zeros(())
-        yhat: Tensor | None = None
         residual = y
-        inputs, chosen, codes = [], [], []  # per active stage: its input r^(m) (detached), indices, codes
+        inputs, chosen, codes = [], [], []  # per active stage: its input r^(m), indices, codes
         for m in range(depth):
             u = residual
             if update and not self._ready and not bool(self.initialised[m]):
@@ -212,19 +224,23 @@ class ResidualVQ(nn.Module):
             idx = self._nearest(u.detach(), self.embed[m])
             # A detached copy: no loss reaches the codebook, and in-place EMA updates cannot touch e.
             e = self.embed[m][idx].detach().to(u.dtype)
-            q = quantize_estimate(u, e, spec.estimator, spec.eps)
-            yhat = q if yhat is None else yhat + q  # the order `lookup` sums in
-            commit = commit + (u - e).pow(2).mean()
             residual = u - e
-            inputs.append(u.detach())
+            inputs.append(u)
             chosen.append(idx)
             codes.append(e)
         if update and not self._ready:
             self._ready = bool(self.initialised.all())
+        # The stages' estimators and commitment terms in one batch: the value of each stage's estimate is its
+        # code, so the estimators only shape the gradient, which reaches y through each r^(m) alike.
+        U, E = torch.stack(inputs), torch.stack(codes)  # (M', N, d); U carries y's gradient
+        q, commit = self._estimates(U, E)
+        yhat = q[0]
+        for m in range(1, depth):
+            yhat = yhat + q[m]  # stage by stage: the order (and rounding) of `lookup`
         # Statistics and EMA updates of all active stages at once: stage m's update touches codebook m
         # only, which no later stage reads, so deferring it past the loop changes nothing.
         with torch.no_grad():
-            U, idx = torch.stack(inputs), torch.stack(chosen)  # (M', N, d), (M', N)
+            U, idx = U.detach(), torch.stack(chosen)  # (M', N, d), (M', N)
             flat = (idx + torch.arange(depth, device=idx.device).unsqueeze(-1) * K).flatten()  # (M' N,)
             ones = torch.ones_like(flat, dtype=torch.float32)
             counts = torch.zeros(depth * K, device=y.device).index_add_(0, flat, ones).view(depth, K)  # (M', K)
@@ -257,6 +273,11 @@ class ResidualVQ(nn.Module):
             commit_loss=spec.beta * commit / depth,
             depth=depth,
         )
+
+    def _estimates(self, U: Tensor, E: Tensor) -> tuple[tuple[Tensor, ...], Tensor]:
+        """`estimates_batched` on a GPU (fewer kernels), `estimates_by_stage` on the CPU (2x faster there)."""
+        how = estimates_by_stage if U.device.type == "cpu" else estimates_batched
+        return how(U, E, self.spec.estimator, self.spec.eps)
 
     def lookup(self, indices: Tensor, depth: int | None = None) -> Tensor:
         """Sum of the codes of the first `depth` stages (default M): (N, M) int -> (N, d).

@@ -315,3 +315,24 @@ def test_fast_rotation_gradient_equals_autograd_of_the_literal_formula(dtype: to
     (quantize_estimate(b, e, "rotation") * g).sum().backward()
     tol = 1e-5 if dtype == torch.float32 else 1e-12
     torch.testing.assert_close(b.grad, a.grad, rtol=tol, atol=tol)
+
+
+@pytest.mark.parametrize("estimator", ["rotation", "ste"])
+def test_batched_and_stage_by_stage_estimates_agree(estimator: str) -> None:
+    """The GPU path (one call over all stages) gives the CPU path's values and gradients."""
+    from hmpzoo.models.rvq import estimates_batched, estimates_by_stage
+
+    g = torch.Generator().manual_seed(0)
+    U0, E = torch.randn(3, 64, 8, generator=g), torch.randn(3, 64, 8, generator=g)
+    E[1, :4] = -U0[1, :4]  # exactly opposite rows: the reflection branch
+    w = torch.randn(3, 64, 8, generator=g)
+    grads, values = [], []
+    for how in (estimates_by_stage, estimates_batched):
+        U = U0.clone().requires_grad_(True)
+        q, commit = how(U, E, estimator, 1e-6)
+        ((torch.stack(q) * w).sum() + commit).backward()
+        values.append((torch.stack(q), commit.detach()))
+        grads.append(U.grad)
+    assert torch.equal(values[0][0], E) and torch.equal(values[1][0], E)  # the value is the code, bit for bit
+    torch.testing.assert_close(values[0][1], values[1][1])
+    torch.testing.assert_close(grads[0], grads[1])
