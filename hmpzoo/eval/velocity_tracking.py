@@ -1,7 +1,9 @@
 """The velocity_tracking protocol: random velocity commands in the final range, fixed seeds.
 
 No observation noise, pushes or randomization (as in the authors' own evaluation); each
-rollout is scored over its steps before its first fall.
+rollout is scored over its steps before its first fall. Each env draws from its own random stream
+(`hmpzoo.envs.random`), so every policy is scored on the same commands up to its first fall: the rows of
+two results pair up exactly for `hmpzoo eval compare`.
 """
 
 from __future__ import annotations
