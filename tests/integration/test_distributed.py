@@ -212,8 +212,9 @@ def test_training_keeps_ranks_identical_and_rank0_writes(tmp_path: Path) -> None
 
 def _torchrun(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
     env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HOME": str(Path.home()), "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", f"--nproc-per-node={WORLD}", "--master-port",
-           str(_free_port()), "-m", "hmpzoo", *args]  # fmt: skip
+    # --standalone: torchrun picks a free port itself (a port chosen here could be taken before it binds)
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={WORLD}", "-m",
+           "hmpzoo", *args]  # fmt: skip
     return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=env, timeout=180)
 
 
