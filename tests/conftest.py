@@ -1,9 +1,13 @@
-"""Shared test settings: one torch thread (the 2-core CI machine also runs the physics threads)."""
+"""Shared test settings: one torch thread (the 2-core CI machine also runs the physics threads); the G1."""
 
 from __future__ import annotations
 
 import pytest
 import torch
+
+from hmpzoo.assets.config import RobotSpec
+from hmpzoo.assets.robot import Robot
+from hmpzoo.sim.config import SimSpec
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -13,3 +17,9 @@ def _one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="session")
+def robot() -> Robot:
+    """The G1 of the default specs (compiled once; sims copy its model before changing anything)."""
+    return Robot.build(RobotSpec(), SimSpec())

@@ -23,11 +23,6 @@ FREQ = 0.5  # Hz of the joint sinusoids
 AMP = 0.3  # rad
 
 
-@pytest.fixture(scope="module")
-def robot() -> Robot:
-    return Robot.build(RobotSpec(), SimSpec())
-
-
 def analytic(t: np.ndarray) -> dict[str, np.ndarray]:
     """Root moving at 0.3 m/s in x with a sway in y, turning at OMEGA about z; sinusoid joints."""
     phase = np.arange(g1.NUM_JOINTS) * 0.2

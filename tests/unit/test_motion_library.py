@@ -9,7 +9,6 @@ import pytest
 import torch
 
 from hmpzoo.assets import g1
-from hmpzoo.assets.config import RobotSpec
 from hmpzoo.assets.robot import Robot
 from hmpzoo.envs.random import EnvRandom
 from hmpzoo.motion.clip import Clip, MotionError, kinematics_hash
@@ -18,13 +17,7 @@ from hmpzoo.motion.config import AdaptiveSamplingSpec, MotionSamplingSpec, Reset
 from hmpzoo.motion.convert import to_clip
 from hmpzoo.motion.library import MotionLibrary
 from hmpzoo.motion.synthetic import synthetic_set
-from hmpzoo.sim.config import SimSpec
 from hmpzoo.utils import quat as Q
-
-
-@pytest.fixture(scope="module")
-def robot() -> Robot:
-    return Robot.build(RobotSpec(), SimSpec())
 
 
 def hand_clip(robot: Robot, name: str, frames: int, *, yaw0: float, yaw_rate: float) -> Clip:

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from hmpzoo.assets.config import RobotSpec
 from hmpzoo.assets.robot import Robot
 from hmpzoo.motion import formats
 from hmpzoo.motion.clip import Clip, MotionError
@@ -19,17 +18,11 @@ from hmpzoo.motion.config import MotionSetSpec
 from hmpzoo.motion.convert import RootTrajectory
 from hmpzoo.motion.sources import load_motion_set, load_motion_set_spec, motion_cache_dir
 from hmpzoo.motion.synthetic import synthetic_trajectory
-from hmpzoo.sim.config import SimSpec
 from hmpzoo.specs.kinds import load_any
 from hmpzoo.specs.loader import SpecError
 
 ROOT = Path(__file__).resolve().parents[2]
 REV = "0123456789abcdef0123456789abcdef01234567"
-
-
-@pytest.fixture(scope="module")
-def robot() -> Robot:
-    return Robot.build(RobotSpec(), SimSpec())
 
 
 @pytest.fixture

@@ -11,7 +11,6 @@ import pytest
 import torch
 
 from hmpzoo.assets import g1
-from hmpzoo.assets.config import RobotSpec
 from hmpzoo.assets.robot import Robot
 from hmpzoo.eval.metrics import is_fallen, tilt_rad
 from hmpzoo.sim.config import SimSpec
@@ -28,11 +27,6 @@ from hmpzoo.sim.kinematics import (
     geom_kinds,
 )
 from hmpzoo.sim.mujoco_backend import MujocoSim, chunk_bounds
-
-
-@pytest.fixture(scope="module")
-def robot() -> Robot:
-    return Robot.build(RobotSpec(), SimSpec())
 
 
 def _sim(robot: Robot, n: int, threads: int = 1) -> MujocoSim:

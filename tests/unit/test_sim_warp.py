@@ -19,7 +19,6 @@ import pytest
 import torch
 
 from hmpzoo.assets import g1
-from hmpzoo.assets.config import RobotSpec
 from hmpzoo.assets.robot import Robot
 from hmpzoo.sim.base import SimOverflowError
 from hmpzoo.sim.config import SimSpec
@@ -32,11 +31,6 @@ pytest.importorskip("mujoco_warp")
 from hmpzoo.sim.warp_backend import WarpSim  # noqa: E402
 
 N = 3
-
-
-@pytest.fixture(scope="module")
-def robot() -> Robot:
-    return Robot.build(RobotSpec(), SimSpec())
 
 
 @pytest.fixture(scope="module")

@@ -37,11 +37,6 @@ from hmpzoo.utils.quat import from_rpy, rotate
 
 
 @pytest.fixture(scope="module")
-def robot() -> Robot:
-    return Robot.build(RobotSpec(), SimSpec())
-
-
-@pytest.fixture(scope="module")
 def sim() -> Iterator[Sim]:
     s = make_sim(RobotSpec(), SimSpec(num_envs=4, threads=1))
     yield s
