@@ -72,4 +72,4 @@ def build_env(spec: TrainSpec) -> LocomotionEnv:
     sim = make_sim(spec.robot, spec.sim)
     history = action.hmp.spec.history.length if isinstance(action, HMPAction) else spec.policy.history.length
     return LocomotionEnv(sim, build_task(spec, sim), spec.randomization, spec.noise, action=action,
-                         history_length=history, seed=spec.seed)  # fmt: skip
+                         history_length=history, seed=spec.seed, per_env_streams=False)  # fmt: skip

@@ -21,7 +21,7 @@ from torch import Tensor
 from hmpzoo import distributed
 from hmpzoo.assets import g1
 from hmpzoo.envs.config import NoiseSpec, RandomizationSpec
-from hmpzoo.envs.random import Draws, EnvRandom
+from hmpzoo.envs.random import EnvRandom
 from hmpzoo.sim.base import Sim
 from hmpzoo.tasks.observations import PROPRIO_DIM, History, add_noise, noise_scale, proprio_clean
 
@@ -99,9 +99,12 @@ class LocomotionEnv:
         history_length: int = 10,
         seed: int = 0,
         env_offset: int | None = None,
+        per_env_streams: bool = True,
     ) -> None:
-        """`seed` and `env_offset` key the envs' random streams (`hmpzoo.envs.random`): env i draws from the
-        stream of global env `env_offset + i`; None takes this rank's offset under torchrun (0 alone)."""
+        """Random draws (`hmpzoo.envs.random`): with `per_env_streams` env i draws from the stream of global env
+        `env_offset + i` of `seed` (None: this rank's offset under torchrun, 0 alone), the same whatever the
+        batch: what evaluation needs. Without, the batch shares one stream: one kernel a draw instead of ~30,
+        what training uses on the GPU."""
         self.sim, self.task = sim, task
         self.num_envs, self.device = sim.num_envs, sim.device
         self.randomization, self.noise = randomization, noise
@@ -112,7 +115,7 @@ class LocomotionEnv:
         self.cfg: dict = {}
         n = self.num_envs
         offset = distributed.env_offset(n) if env_offset is None else env_offset
-        self.rng = EnvRandom(seed, n, self.device, offset)
+        self.rng = EnvRandom(seed, n, self.device, offset, per_env=per_env_streams)
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=self.device)
         self.joint_action = torch.zeros(n, g1.NUM_JOINTS, device=self.device)  # a_t in joint space
         self.prev_joint_action = torch.zeros_like(self.joint_action)
@@ -182,8 +185,7 @@ class LocomotionEnv:
     # --- internals -----------------------------------------------------------------
     def _reset_envs(self, env_ids: Tensor) -> None:
         qpos, qvel = self.task.reset(env_ids)
-        draws = self.rng.draws(env_ids)
-        self._randomize(env_ids, draws)
+        u = self._randomize(env_ids)
         self.sim.reset(env_ids, qpos, qvel)
         self.episode_length_buf[env_ids] = 0
         self._timeout_offset[env_ids] = 0
@@ -191,18 +193,23 @@ class LocomotionEnv:
         self.prev_joint_action[env_ids] = 0.0
         self.history.reset(env_ids)
         self.action.reset(env_ids)
-        self._push_timer[env_ids] = draws.uniform(*self.randomization.push.interval_s)
+        self._push_timer[env_ids] = u[:, 0]
 
-    def _randomize(self, env_ids: Tensor, draws: Draws) -> None:
+    def _randomize(self, env_ids: Tensor) -> Tensor:
+        """One draw of the resetting envs: their next push time, and (randomization on) foot friction, torso COM
+        offset and encoder biases, applied here. Returns the draw (n, 1 or 34); column 0 is the push time."""
         r = self.randomization
-        if not r.enabled:
-            return
-        friction = draws.uniform(*r.foot_friction)
-        offset = draws.uniform(*zip(*r.torso_com_offset, strict=True))
-        self.sim.set_foot_friction(env_ids, friction)
-        self.sim.set_com_offset(env_ids, g1.ANCHOR_BODY, offset)
-        self.physics_params[env_ids] = torch.cat((friction.unsqueeze(-1), offset), -1)
-        self.sim.set_encoder_bias(env_ids, draws.uniform(-r.encoder_bias, r.encoder_bias, g1.NUM_JOINTS))
+        ranges = [r.push.interval_s]
+        if r.enabled:
+            ranges += [r.foot_friction, *r.torso_com_offset, *[(-r.encoder_bias, r.encoder_bias)] * g1.NUM_JOINTS]
+        u = self.rng.draws(env_ids).uniform(*zip(*ranges, strict=True))
+        if r.enabled:
+            friction, offset = u[:, 1], u[:, 2:5]
+            self.sim.set_foot_friction(env_ids, friction)
+            self.sim.set_com_offset(env_ids, g1.ANCHOR_BODY, offset)
+            self.physics_params[env_ids] = u[:, 1:5]
+            self.sim.set_encoder_bias(env_ids, u[:, 5:])
+        return u
 
     def _push(self) -> None:
         p = self.randomization.push
@@ -212,10 +219,10 @@ class LocomotionEnv:
         ids = (self._push_timer <= 0).nonzero().squeeze(-1)
         if ids.numel() == 0:
             return
-        draws = self.rng.draws(ids)
         lim = (p.lin_vel_xy, p.lin_vel_xy, p.lin_vel_z, p.ang_vel, p.ang_vel, p.ang_vel)
-        self.sim.kick(ids, draws.uniform(tuple(-x for x in lim), lim))
-        self._push_timer[ids] = draws.uniform(*p.interval_s)
+        u = self.rng.draws(ids).uniform((*(-x for x in lim), p.interval_s[0]), (*lim, p.interval_s[1]))  # (n, 7)
+        self.sim.kick(ids, u[:, :6])
+        self._push_timer[ids] = u[:, 6]
 
     def _observe(self) -> TensorDict:
         p_clean = proprio_clean(self.sim, self.joint_action)

@@ -76,11 +76,11 @@ def run_protocol(protocol: ProtocolSpec, policy_ref: str | Policy, run: RunSpec 
     finally:
         sim.close()
     notes = ""
+    shards = distributed.gather_objects(tables) if world > 1 else [tables]
+    if world > 1 and not distributed.is_main():
+        return distributed.broadcast_object(None)
+    tables = merge_shards(shards, local_envs)  # one process too: the same row order however it was run
     if world > 1:
-        shards = distributed.gather_objects(tables)
-        if not distributed.is_main():
-            return distributed.broadcast_object(None)
-        tables = merge_shards(shards, local_envs)
         notes = (f"sharded over {world} ranks (torchrun): rank r ran global envs r * {local_envs} .. "
                  f"r * {local_envs} + {local_envs - 1}")  # fmt: skip
     provenance = collect_provenance(
@@ -101,8 +101,10 @@ def merge_shards(shards: list[dict[str, Table]], local_envs: int) -> dict[str, T
 
     A table with an `env` column: rank r's env e becomes r * local_envs + e, and the rows are ordered by
     (k, global env), k counting the rows of that env before it in its shard; that is the order one
-    process writes (e.g. speed_progression: all envs at v*_0, then all at v*_1, ...). A table without one:
-    ValueError.
+    process writes (e.g. speed_progression: all envs at v*_0, then all at v*_1, ...), and `run_protocol` puts
+    one process's tables through it too, so that a result's rows are in this order however it was sharded
+    (recovery's falls, listed env by env, are reordered). A table without one: kept as it is from a single
+    shard, else ValueError.
     """
     merged: dict[str, Table] = {}
     for name, first in shards[0].items():
@@ -110,6 +112,9 @@ def merge_shards(shards: list[dict[str, Table]], local_envs: int) -> dict[str, T
         if any(p.columns != first.columns for p in parts):
             raise ValueError(f"table {name!r}: the shards' columns differ")
         if not any(c.name == "env" for c in first.columns):
+            if len(parts) == 1:
+                merged[name] = first
+                continue
             raise ValueError(f"table {name!r} has no env column: it cannot be merged from shards")
         keyed = []
         for rank, part in enumerate(parts):

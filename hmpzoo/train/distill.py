@@ -86,7 +86,7 @@ def build_env(spec: DistillSpec) -> LocomotionEnv:
     sim = make_sim(spec.robot, spec.sim)
     library = MotionLibrary.from_spec(spec.task.motions, sim.robot, device=sim.device, sampling=spec.task.sampling)
     return LocomotionEnv(sim, TrackingTask(spec.task, library), spec.randomization, spec.noise, seed=spec.seed,
-                         history_length=spec.hmp.history.length)  # fmt: skip
+                         history_length=spec.hmp.history.length, per_env_streams=False)  # fmt: skip
 
 
 def load_expert(spec: DistillSpec, folder: Path, device: torch.device | str) -> tuple[ExpertPolicy, dict[str, str]]:

@@ -220,6 +220,8 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     alg.train_mode()
     warmup = 0
     if start_it > 0 and it < end_it:
+        if set_curriculum is not None:
+            set_curriculum(start_it)  # the warm-up's episodes at the level the run had reached
         warmup = warm_up(env, lambda o: alg.actor(o, stochastic_output=True), spec.resume_warmup_s)
     obs = env.get_observations()
     with _progress(quiet or not main) as progress:

@@ -228,7 +228,7 @@ def test_sharded_eval_equals_the_one_process_run(tmp_path: Path) -> None:
 
     # a random joint-space policy: its actions depend on each env's command, so the envs fall at different
     # steps and are reset by the env, each drawing for itself: what one shared random stream could not shard
-    torch.manual_seed(0)
+    torch.manual_seed(1)  # with these weights the 4 envs fall at 1.78-1.82 s
     policy = JointPolicy(JointPolicySpec(hidden_dims=(32, 16), critic_dims=(16,)).expert_spec(), obs_dim=93,
                          command_dim=3, action_dim=29)  # fmt: skip
     policy.contract = {"training": {"task": "velocity (random init, untrained)"}}
@@ -282,7 +282,12 @@ def test_merge_shards_orders_rows_as_one_process_writes_them() -> None:
     merged = merge_shards([{"speed": speed(0)}, {"speed": speed(1)}], 2)
     assert [(r["env"], r["v"]) for r in merged["speed"].rows] == [(0, 0.0), (1, 0.0), (2, 10.0), (3, 10.0),
                                                                  (0, 1.0), (1, 1.0), (2, 11.0), (3, 11.0)]  # fmt: skip
+    # one process's table, listed env by env (as recovery's falls are): put in the same (k, env) order
+    env_major = Table(columns=cols, rows=[{"env": e, "v": float(k)} for e in range(2) for k in range(2)])
+    assert [(r["env"], r["v"]) for r in merge_shards([{"falls": env_major}], 2)["falls"].rows] == [
+        (0, 0.0), (1, 0.0), (0, 1.0), (1, 1.0)]  # fmt: skip
     pooled = Table(columns=[Column(name="x", type="float")], rows=[{"x": 1.0}])
+    assert merge_shards([{"seg": pooled}], 2)["seg"].rows == [{"x": 1.0}]  # one shard: kept as it is
     with pytest.raises(ValueError, match="no env column"):
         merge_shards([{"seg": pooled}, {"seg": pooled}], 2)
     with pytest.raises(ValueError, match="outside 0..1"):

@@ -24,7 +24,7 @@ def test_hash_matches_murmur3_and_never_overflows() -> None:
     xs = [0, 1, 2, 0x7FFFFFFF, 0x80000000, 0xFFFFFFFF, 0xDEADBEEF, 123456789]
     got = fmix32(torch.tensor(xs, dtype=torch.long)).tolist()
     assert got == [_fmix32_reference(x) for x in xs]
-    assert _fmix32_reference(1) == 0x514E28B7  # a published test vector of fmix32
+    assert got[1] == 0x514E28B7  # a published test vector of fmix32
     big = torch.tensor([0xFFFFFFFF], dtype=torch.long)
     assert _mul32(big, 0xFFFFFFFF).item() == (0xFFFFFFFF * 0xFFFFFFFF) & 0xFFFFFFFF
 
@@ -50,8 +50,10 @@ def test_streams_differ_by_env_seed_and_draw() -> None:
     rng = EnvRandom(0, 3)
     first, second = rng.all().rand(4), rng.all().rand(4)
     assert torch.equal(first, a) and not torch.equal(first, second)
-    rng.load_state_dict({"counters": torch.ones(3, dtype=torch.long)})
-    assert torch.equal(rng.all().rand(4), second)  # counters are the whole state
+    rng.counters.fill_(1)
+    assert torch.equal(rng.all().rand(4), second)  # the counters are the whole state
+    assert not torch.equal(EnvRandom(-1, 3).all().rand(4), a)  # negative seeds are seeds of their own
+    assert not torch.equal(EnvRandom(1 << 32, 3).all().rand(4), b)
 
 
 def test_draws_are_uniform_and_in_range() -> None:
@@ -84,3 +86,19 @@ def test_subset_draws_for_the_masked_envs_only() -> None:
     sub = d.subset(torch.tensor([True, False, True, False]))
     assert sub.n == 2 and sub.rand(3).shape == (2, 3)
     assert rng.counters.tolist() == [1, 0, 1, 0]
+
+
+def test_choice_draws_53_bit_uniforms() -> None:
+    """`choice` inverts the CDF at a float64 uniform: bins far below 2^-24 keep their share."""
+    u = EnvRandom(5, 100000).rand53(torch.arange(100000))
+    assert u.dtype == torch.float64 and float(u.min()) >= 0.0 and float(u.max()) < 1.0
+    assert (u * (1 << 24) % 1 != 0).float().mean() > 0.99  # more than 24 bits
+
+
+def test_the_shared_stream_draws_the_same_shapes() -> None:
+    rng = EnvRandom(0, 8, per_env=False)
+    d = rng.draws(torch.tensor([1, 3, 5]))
+    assert d.rand(4).shape == (3, 4) and d.uniform((0.0, 1.0), (1.0, 2.0)).shape == (3, 2)
+    assert d.choice(torch.tensor([0.0, 1.0])).tolist() == [1, 1, 1] and d.randint(2).shape == (3,)
+    again = EnvRandom(0, 8, per_env=False).draws(torch.tensor([1, 3, 5])).rand(4)
+    assert torch.equal(again, EnvRandom(0, 8, per_env=False).draws(torch.tensor([1, 3, 5])).rand(4))
