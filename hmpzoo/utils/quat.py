@@ -28,7 +28,7 @@ def standardize(q: Tensor) -> Tensor:
 
 def conjugate(q: Tensor) -> Tensor:
     """(w, -x, -y, -z): the inverse of a unit quaternion. (..., 4) -> (..., 4)"""
-    return torch.cat([q[..., :1], -q[..., 1:]], dim=-1)
+    return q * const((1.0, -1.0, -1.0, -1.0), q.device, q.dtype)  # one kernel (a cat of slices is four)
 
 
 def inverse(q: Tensor) -> Tensor:
@@ -61,8 +61,8 @@ def multiply(a: Tensor, b: Tensor) -> Tensor:
 def rotate(q: Tensor, v: Tensor) -> Tensor:
     """R(q) v: a vector in q's local frame expressed in the parent frame. (..., 4), (..., 3) -> (..., 3)"""
     w, u = q[..., :1], q[..., 1:]
-    t = 2.0 * torch.linalg.cross(u, v, dim=-1)
-    return v + w * t + torch.linalg.cross(u, t, dim=-1)
+    t = torch.linalg.cross(u, v, dim=-1)  # v' = v + 2 (w t + u x t), t = u x v: four kernels
+    return torch.add(v, torch.addcmul(torch.linalg.cross(u, t, dim=-1), w, t), alpha=2.0)
 
 
 def rotate_inverse(q: Tensor, v: Tensor) -> Tensor:
@@ -73,9 +73,8 @@ def rotate_inverse(q: Tensor, v: Tensor) -> Tensor:
 def to_6d(q: Tensor) -> Tensor:
     """The first two columns of R(q), concatenated: a continuous orientation code (no q / -q ambiguity).
     (..., 4) -> (..., 6)"""
-    x = torch.zeros(*q.shape[:-1], 3, dtype=q.dtype, device=q.device)
-    y = x.clone()
-    x[..., 0], y[..., 1] = 1.0, 1.0
+    shape = (*q.shape[:-1], 3)
+    x, y = (const(e, q.device, q.dtype).expand(shape) for e in ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)))
     return torch.cat((rotate(q, x), rotate(q, y)), -1)
 
 
@@ -161,6 +160,4 @@ def yaw_quat(q: Tensor) -> Tensor:
 
 def projected_gravity(q: Tensor) -> Tensor:
     """The unit gravity direction (0, 0, -1) in q's local frame. (..., 4) -> (..., 3)"""
-    g = torch.zeros(q.shape[:-1] + (3,), dtype=q.dtype, device=q.device)
-    g[..., 2] = -1.0
-    return rotate_inverse(q, g)
+    return rotate_inverse(q, const((0.0, 0.0, -1.0), q.device, q.dtype).expand(q.shape[:-1] + (3,)))
