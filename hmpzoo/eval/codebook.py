@@ -41,7 +41,8 @@ from hmpzoo.models.hmp import HMP
 from hmpzoo.motion.config import AdaptiveSamplingSpec, MotionSamplingSpec, ResetNoiseSpec
 from hmpzoo.motion.library import MotionLibrary
 from hmpzoo.sim.base import Sim
-from hmpzoo.tasks.tracking import TrackingTask, TrackingTaskSpec
+from hmpzoo.tasks.config import TrackingTaskSpec
+from hmpzoo.tasks.tracking import TrackingTask
 
 ABLATIONS = ("none", "no_residual", "no_prop")
 _NEVER = 1.0e9  # termination limits that no state reaches: tracking terminations off

@@ -30,7 +30,8 @@ from hmpzoo.eval.policies import Policy
 from hmpzoo.eval.protocol import ProtocolSpec
 from hmpzoo.eval.results import Column, Table
 from hmpzoo.sim.base import Sim
-from hmpzoo.tasks.navigation import NavigationTask, NavigationTaskSpec, ScriptedGoals
+from hmpzoo.tasks.config import NavigationTaskSpec
+from hmpzoo.tasks.navigation import NavigationTask, ScriptedGoals
 
 
 def task_for(protocol: ProtocolSpec, num_envs: int) -> NavigationTask:

@@ -30,8 +30,8 @@ from hmpzoo.eval.policies import Policy
 from hmpzoo.eval.protocol import ProtocolSpec
 from hmpzoo.eval.results import Column, Table
 from hmpzoo.sim.base import Sim
-from hmpzoo.tasks.recovery import KickSpec, RecoveryTask, RecoveryTaskSpec
-from hmpzoo.tasks.velocity import CommandRange
+from hmpzoo.tasks.config import CommandRange, KickSpec, RecoveryTaskSpec
+from hmpzoo.tasks.recovery import RecoveryTask
 
 
 def task_for(protocol: ProtocolSpec) -> RecoveryTask:

@@ -36,7 +36,8 @@ from hmpzoo.eval.policies import Policy
 from hmpzoo.eval.protocol import ProtocolSpec, SpeedProgressionSpec
 from hmpzoo.eval.results import Column, Table
 from hmpzoo.sim.base import Sim
-from hmpzoo.tasks.velocity import VelocityTask, VelocityTaskSpec
+from hmpzoo.tasks.config import VelocityTaskSpec
+from hmpzoo.tasks.velocity import VelocityTask
 from hmpzoo.utils.quat import yaw
 
 

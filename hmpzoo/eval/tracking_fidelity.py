@@ -21,7 +21,8 @@ from hmpzoo.eval.results import Column, Table
 from hmpzoo.motion.config import AdaptiveSamplingSpec, MotionSamplingSpec, ResetNoiseSpec
 from hmpzoo.motion.library import MotionLibrary
 from hmpzoo.sim.base import Sim
-from hmpzoo.tasks.tracking import TrackingTask, TrackingTaskSpec
+from hmpzoo.tasks.config import TrackingTaskSpec
+from hmpzoo.tasks.tracking import TrackingTask
 
 
 def motion_set_path(protocol: ProtocolSpec):

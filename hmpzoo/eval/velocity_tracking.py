@@ -17,7 +17,8 @@ from hmpzoo.eval.policies import Policy
 from hmpzoo.eval.protocol import ProtocolSpec
 from hmpzoo.eval.results import Column, Table
 from hmpzoo.sim.base import Sim
-from hmpzoo.tasks.velocity import CommandRange, VelocityTask, VelocityTaskSpec
+from hmpzoo.tasks.config import CommandRange, VelocityTaskSpec
+from hmpzoo.tasks.velocity import VelocityTask
 
 
 def task_for(protocol: ProtocolSpec) -> VelocityTask:

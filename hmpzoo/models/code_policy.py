@@ -24,41 +24,24 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Literal
 
 import torch
-from pydantic import Field, PositiveInt
 from rsl_rl.modules import EmpiricalNormalization
 from tensordict import TensorDict
 from torch import Tensor, nn
 
 from hmpzoo.envs.hmp_action import HMPAction
-from hmpzoo.models.distributions import MASKED_INDEX, StoredParams
+from hmpzoo.models.config import CodePolicySpec
+from hmpzoo.models.distributions import MASKED_INDEX
 from hmpzoo.models.group_actor import GroupActor
 from hmpzoo.models.history import mlp
 from hmpzoo.models.hmp import HMP
-from hmpzoo.specs.base import Spec
 from hmpzoo.utils.files import atomic_write_bytes, sha256_file
 from hmpzoo.zoo import checkpoint
 
 MODEL_TYPE, FORMAT_VERSION = "code_policy", 1
 HMP_SUBFOLDER = "hmp"
 DISTRIBUTION = "hmpzoo.models.distributions:MultiCategoricalDistribution"
-
-
-class CodePolicySpec(Spec):
-    """A code-selection task policy over a frozen HMP (paper Sec. III-C)."""
-
-    type: Literal["code"] = "code"
-    hmp: str = Field(description="the frozen HMP: a zoo id, hf://org/repo@<commit>/dir, or a folder (runs/hmp_rt/hmp)")
-    estimator: Literal["rotation", "ste"] | None = Field(
-        None, description="the RVQ estimator the HMP must have been distilled with (checked on load; null: any)"
-    )
-    active_depth: PositiveInt | None = Field(None, description="M_act: stages the policy selects (null: all M)")
-    hidden_dims: tuple[PositiveInt, ...] = Field((512, 256, 128), min_length=1, description="F's hidden layers")
-    critic_dims: tuple[PositiveInt, ...] = (512, 256, 128)
-    stored_params: StoredParams = Field("log_prob", description="what the rollout keeps for the KL (distributions.py)")
-    init_logit_scale: float = Field(0.01, gt=0, description="last layer scaled at init: near-uniform first policy")
 
 
 class _Frozen:

@@ -46,16 +46,15 @@ further (it scales with the mini-batch size T N / num_mini_batches).
 
 from __future__ import annotations
 
-from typing import Literal
-
 import torch
 import torch.nn as nn
 from rsl_rl.modules.distribution import Distribution
 
+from hmpzoo.models.config import StoredParams
+
 MASKED_INDEX = -1
 """Action value of the stages beyond the active depth (not a code index)."""
 
-StoredParams = Literal["log_prob", "log_softmax_fp16", "logits_fp32"]
 
 _LOGP_FLOOR = -1.0e4  # log-probs below this are stored as this (p < e^-10000 is 0 in float32 anyway)
 

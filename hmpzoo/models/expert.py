@@ -8,26 +8,14 @@ actions (means of rsl-rl's Gaussian; its std is a learned scalar per joint).
 from __future__ import annotations
 
 import torch
-from pydantic import Field
 from rsl_rl.modules import EmpiricalNormalization
 from tensordict import TensorDict
 from torch import Tensor, nn
 
 from hmpzoo.assets import g1
+from hmpzoo.models.config import ExpertSpec
 from hmpzoo.models.group_actor import GroupActor
-from hmpzoo.models.history import HistoryEncoder, HistoryEncoderSpec, mlp
-from hmpzoo.specs.base import Spec
-
-
-class ExpertSpec(Spec):
-    """Sizes of the expert actor and its asymmetric critic."""
-
-    history: HistoryEncoderSpec = HistoryEncoderSpec()
-    encoder_dims: tuple[int, ...] = (512, 256)
-    latent_dim: int = 128
-    decoder_dims: tuple[int, ...] = (256, 128)
-    critic_dims: tuple[int, ...] = (512, 256, 128)
-    init_std: float = Field(1.0, gt=0)
+from hmpzoo.models.history import HistoryEncoder, mlp
 
 
 class ExpertActor(GroupActor):

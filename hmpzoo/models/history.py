@@ -2,17 +2,9 @@
 
 from __future__ import annotations
 
-from pydantic import Field, PositiveInt
 from torch import Tensor, nn
 
-from hmpzoo.specs.base import Spec
-
-
-class HistoryEncoderSpec(Spec):
-    length: PositiveInt = Field(10, description="H: number of past p's")
-    channels: tuple[PositiveInt, ...] = (64, 64)
-    kernel: PositiveInt = 3
-    out_dim: PositiveInt = Field(128, description="dimension of eta")
+from hmpzoo.models.config import HistoryEncoderSpec
 
 
 class HistoryEncoder(nn.Module):

@@ -32,15 +32,14 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import torch
-from pydantic import Field, PositiveInt, ValidationError, model_validator
+from pydantic import ValidationError
 from torch import Tensor, nn
 
-from hmpzoo.assets import g1
+from hmpzoo.models.config import HMPSpec
 from hmpzoo.models.decoder import InjectedDecoder
-from hmpzoo.models.history import HistoryEncoder, HistoryEncoderSpec, mlp
+from hmpzoo.models.history import HistoryEncoder, mlp
 from hmpzoo.models.normalizer import RunningNorm
-from hmpzoo.models.rvq import ResidualVQ, RVQOutput, RVQSpec
-from hmpzoo.specs.base import Spec
+from hmpzoo.models.rvq import ResidualVQ, RVQOutput
 from hmpzoo.zoo import checkpoint
 
 MODEL_TYPE = "hmp"
@@ -55,30 +54,6 @@ STATE_KEY_PREFIXES = (
     "motion_norm.",
 )
 Ablation = Literal["none", "no_residual", "no_prop"]
-
-_NJ = g1.NUM_JOINTS
-
-
-class HMPSpec(Spec):
-    obs_dim: PositiveInt = Field(3 + 3 + 3 * _NJ, description="p_t: ang vel, gravity, q - q_nom, qdot, a_prev")
-    motion_dim: PositiveInt = Field(2 * _NJ + 6, description="m_t: q, qdot, v_xy, yaw rate, height, roll, pitch")
-    action_dim: PositiveInt = _NJ
-    latent_dim: PositiveInt = 128
-    history: HistoryEncoderSpec = HistoryEncoderSpec()
-    ref_hidden: tuple[PositiveInt, ...] = Field((512, 256), description="E: hidden layer sizes")
-    prop_hidden: tuple[PositiveInt, ...] = Field((512, 256), description="P: hidden layer sizes")
-    decoder_hidden: tuple[PositiveInt, ...] = Field(
-        (512, 256, 128), min_length=1, description="D: hidden sizes (each also receives [p, eta])"
-    )
-    rvq: RVQSpec = RVQSpec()
-    normalize: bool = Field(True, description="running normalisation of p, hist and m")
-    norm_eps: float = Field(1e-2, gt=0.0)
-
-    @model_validator(mode="after")
-    def _dims_agree(self) -> HMPSpec:
-        if self.rvq.dim != self.latent_dim:
-            raise ValueError(f"rvq.dim ({self.rvq.dim}) must equal latent_dim ({self.latent_dim})")
-        return self
 
 
 @dataclass

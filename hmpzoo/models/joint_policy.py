@@ -14,28 +14,7 @@ Export: ``JointPolicy`` (``model_type: joint_policy``) = ``ExpertPolicy``'s form
 
 from __future__ import annotations
 
-from typing import Literal
-
-from pydantic import Field, PositiveInt
-
-from hmpzoo.models.expert import ExpertPolicy, ExpertSpec
-from hmpzoo.models.history import HistoryEncoderSpec
-from hmpzoo.specs.base import Spec
-
-
-class JointPolicySpec(Spec):
-    """The Gaussian joint-space baseline: MLP over (p, eta, c), eta from its own trained history encoder."""
-
-    type: Literal["joint"] = "joint"
-    history: HistoryEncoderSpec = HistoryEncoderSpec()
-    hidden_dims: tuple[PositiveInt, ...] = Field((512, 256, 128), min_length=1)
-    critic_dims: tuple[PositiveInt, ...] = (512, 256, 128)
-    init_std: float = Field(1.0, gt=0)
-
-    def expert_spec(self) -> ExpertSpec:
-        """The same sizes as an ``ExpertSpec`` (the network is the expert actor's: hidden = encoder + latent)."""
-        return ExpertSpec(history=self.history, encoder_dims=self.hidden_dims[:-1], latent_dim=self.hidden_dims[-1],
-                          decoder_dims=(), critic_dims=self.critic_dims, init_std=self.init_std)  # fmt: skip
+from hmpzoo.models.expert import ExpertPolicy
 
 
 class JointPolicy(ExpertPolicy):

@@ -33,29 +33,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
 
 import torch
-from pydantic import Field, PositiveInt
 from torch import Tensor, nn
 
 from hmpzoo import distributed
-from hmpzoo.specs.base import Spec
-
-
-class RVQSpec(Spec):
-    stages: PositiveInt = Field(8, description="M: number of residual stages")
-    codes: PositiveInt = Field(1024, description="K: codes per stage")
-    dim: PositiveInt = Field(128, description="d: code dimension")
-    decay: float = Field(0.99, gt=0.0, lt=1.0, description="EMA decay of the codebooks")
-    estimator: Literal["rotation", "ste"] = "rotation"
-    beta: float = Field(1.0, ge=0.0, description="commitment weight")
-    dropout: bool = Field(True, description="quantizer dropout: M' ~ U{1..M} per training forward")
-    laplace_eps: float = Field(1e-5, gt=0.0, description="Laplace smoothing of the cluster sizes")
-    dead_code_threshold: float = Field(
-        0.1, ge=0.0, description="EMA cluster size below which a code is re-initialised (0: never)"
-    )
-    eps: float = Field(1e-6, gt=0.0, description="norm guard of the rotation trick")
+from hmpzoo.models.config import RVQSpec
 
 
 def _rotation_geometry(u: Tensor, e: Tensor, eps: float) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:

@@ -19,15 +19,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Literal, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import torch
-from pydantic import Field, PositiveFloat, model_validator
 from torch import Tensor
 
 from hmpzoo.assets import g1
 from hmpzoo.eval.metrics import goal_reached, is_fallen, tilt_rad
-from hmpzoo.specs.base import Spec
+from hmpzoo.tasks.config import GoalRingSpec, NavigationTaskSpec
 from hmpzoo.tasks.curriculum import curriculum_level
 from hmpzoo.utils.quat import projected_gravity, rotate_inverse, yaw
 
@@ -36,46 +35,6 @@ if TYPE_CHECKING:
     from hmpzoo.envs.random import EnvRandom
 
 COMMAND_DIM = 3  # [goal x, goal y, distance], heading frame, m
-
-
-class GoalRingSpec(Spec):
-    """Training goals: uniform over the area of a ring around the base, any direction. A curriculum grows the
-    outer radius from `initial_max_radius_m` to `max_radius_m`."""
-
-    min_radius_m: PositiveFloat = 1.0
-    max_radius_m: PositiveFloat = 5.0
-    initial_max_radius_m: PositiveFloat = Field(2.0, description="outer radius at curriculum level 0")
-
-    @model_validator(mode="after")
-    def _ordered(self) -> GoalRingSpec:
-        if not self.min_radius_m <= self.initial_max_radius_m <= self.max_radius_m:
-            raise ValueError(f"need min_radius_m <= initial_max_radius_m <= max_radius_m, got {self.min_radius_m}, "
-                             f"{self.initial_max_radius_m}, {self.max_radius_m}")  # fmt: skip
-        return self
-
-
-class NavigationRewardSpec(Spec):
-    progress: float = Field(1.0, description="per m of distance decrease (weight x approach speed x dt)")
-    progress_clip_mps: PositiveFloat = Field(4.0, description="approach speed clipped to +/- this, m/s")
-    reach: float = Field(1.0, description="bonus per goal reached (not scaled by dt)")
-    flat_orientation: float = -1.0
-    action_rate: float = -0.01
-    fall: float = -10.0
-
-
-class NavigationTaskSpec(Spec):
-    """Point goals around the robot, rewards and the episode length."""
-
-    kind: Literal["task"] = "task"
-    name: Literal["navigation"] = "navigation"
-    episode_length_s: float = Field(20.0, gt=0)
-    reach_radius_m: PositiveFloat = 0.5
-    goals: GoalRingSpec = GoalRingSpec()
-    goal_timeout_s: PositiveFloat | None = Field(
-        10.0, description="a goal not reached within this many seconds is replaced (null: never)"
-    )
-    curriculum_iterations: int = Field(1000, ge=0, description="PPO iterations to grow the goal ring to full size")
-    rewards: NavigationRewardSpec = NavigationRewardSpec()
 
 
 # --- pure term functions ---------------------------------------------------------------

@@ -34,27 +34,18 @@ from __future__ import annotations
 
 import fnmatch
 import math
-from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 import torch
-from pydantic import Field, PositiveFloat, model_validator
 from torch import Tensor
 
 from hmpzoo.assets import g1
 from hmpzoo.eval.metrics import is_fallen, is_upright, tilt_rad
-from hmpzoo.specs.base import Spec
+from hmpzoo.tasks.config import CommandRange, RecoveryTaskSpec
 from hmpzoo.tasks.curriculum import curriculum_level
-from hmpzoo.tasks.velocity import (
-    CommandRange,
-    base_velocity,
-    lerp_commands,
-    sample_commands,
-    track_ang_vel,
-    track_lin_vel,
-)
+from hmpzoo.tasks.velocity import base_velocity, lerp_commands, sample_commands, track_ang_vel, track_lin_vel
 from hmpzoo.utils.quat import from_rpy, multiply, rotate_inverse, yaw
 
 if TYPE_CHECKING:
@@ -63,64 +54,7 @@ if TYPE_CHECKING:
     from hmpzoo.envs.random import Draws
     from hmpzoo.motion.library import MotionLibrary
 
-Range = tuple[float, float]
 AXES = ("sagittal", "lateral")
-
-
-class KickSpec(Spec):
-    """A change of the base linear velocity, horizontal, in the heading frame; sign at random."""
-
-    axis: Literal["sagittal", "lateral"]
-    speed_mps: PositiveFloat
-
-
-class RecoveryRewardSpec(Spec):
-    track_lin_vel: float = 1.0
-    track_ang_vel: float = 0.5
-    lin_vel_std: float = 0.5
-    ang_vel_std: float = 0.5
-    upright: float = 1.0
-    standing: float = 0.5
-    action_rate: float = -0.01
-
-
-def _default_kicks() -> list[KickSpec]:
-    return [KickSpec(axis="sagittal", speed_mps=5.0), KickSpec(axis="lateral", speed_mps=3.0)]
-
-
-class RecoveryTaskSpec(Spec):
-    """Velocity commands, fallen starts, kicks and rewards of fall-recovery velocity tracking."""
-
-    kind: Literal["task"] = "task"
-    name: Literal["recovery"] = "recovery"
-    episode_length_s: float = Field(20.0, gt=0)
-    commands: CommandRange = CommandRange()
-    resample_s: PositiveFloat = Field(10.0, description="seconds between command resamples")
-    standing_share: float = Field(0.1, ge=0, le=1, description="share of commands that are exactly zero")
-    motions: Path | None = Field(None, description="motion-set spec (YAML) holding the fall-and-get-up clips")
-    fall_clips: str = Field("*fallAndGetUp*", description="glob over clip names: the clips fallen poses come from")
-    fallen_start_share: float = Field(0.3, ge=0, le=1, description="share of episodes that start fallen")
-    fallen_tilt_deg: float = Field(70.0, gt=0, lt=180, description="a reference frame is fallen beyond this tilt")
-    fallen_max_height_m: float = Field(0.35, gt=0, description="... or with the pelvis below this height")
-    lying_fallback: bool = Field(True, description="lie the nominal pose on its front/back when no fall clip exists")
-    lying_clearance_m: float = Field(0.02, ge=0, description="gap between the floor and the lying pose at start")
-    kicks: list[KickSpec] = Field(default_factory=_default_kicks)
-    kick_choice: Literal["random", "alternate"] = "random"
-    first_kick_s: Range = Field((2.0, 5.0), description="time of an episode's first kick, uniform, s")
-    kick_interval_s: Range = Field((3.0, 6.0), description="time between kicks, uniform, s")
-    curriculum_iterations: int = Field(3000, ge=0, description="PPO iterations from the initial to the full task")
-    initial_commands: CommandRange = Field(CommandRange(vx=(0.0, 1.0), vy=(0.0, 0.0), wz=(0.0, 0.0)),
-                                           description="command range at curriculum level 0 (-> commands)")  # fmt: skip
-    initial_kick_scale: float = Field(0.2, ge=0, le=1, description="kick speeds x this at level 0 (-> x 1)")
-    rewards: RecoveryRewardSpec = RecoveryRewardSpec()
-
-    @model_validator(mode="after")
-    def _check(self) -> RecoveryTaskSpec:
-        for name in ("first_kick_s", "kick_interval_s"):
-            lo, hi = getattr(self, name)
-            if not 0 < lo <= hi:
-                raise ValueError(f"{name}: need 0 < low <= high, got ({lo}, {hi})")
-        return self
 
 
 # --- pure term functions ---------------------------------------------------------------

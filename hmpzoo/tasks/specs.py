@@ -11,9 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from hmpzoo.specs.loader import SpecError, read_spec, validate
-from hmpzoo.tasks.navigation import NavigationTaskSpec
-from hmpzoo.tasks.recovery import RecoveryTaskSpec
-from hmpzoo.tasks.velocity import VelocityTaskSpec
+from hmpzoo.tasks.config import NavigationTaskSpec, RecoveryTaskSpec, VelocityTaskSpec
 
 TASK_SPECS: dict[str, type] = {
     "velocity": VelocityTaskSpec,

@@ -14,16 +14,13 @@ resume across one.
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
 import torch
-from pydantic import Field
 from torch import Tensor
 
 from hmpzoo.assets import g1
-from hmpzoo.motion.config import MotionSamplingSpec
-from hmpzoo.specs.base import Spec
+from hmpzoo.tasks.config import TrackingTaskSpec
 from hmpzoo.utils.quat import (
     angle_between,
     conjugate,
@@ -41,38 +38,6 @@ if TYPE_CHECKING:
 
 
 TASK_VERSION = 2  # 2: observations show the next scored frame; the critic sees the global torso drift
-
-
-class Term(Spec):
-    weight: float
-    std: float | None = None
-
-
-def _default_rewards() -> dict[str, Term]:
-    return {
-        "anchor_pos": Term(weight=0.5, std=0.3),
-        "anchor_ori": Term(weight=0.5, std=0.4),
-        "body_pos": Term(weight=1.0, std=0.3),
-        "body_ori": Term(weight=1.0, std=0.4),
-        "body_lin_vel": Term(weight=1.0, std=1.0),
-        "body_ang_vel": Term(weight=1.0, std=3.14),
-        "action_rate": Term(weight=-0.1),
-        "joint_limits": Term(weight=-10.0),
-        "self_collision": Term(weight=-10.0),
-    }
-
-
-class TrackingTaskSpec(Spec):
-    """The tracking task of phase 1 (mjlab's G1 tracking settings by default)."""
-
-    name: Literal["tracking"] = "tracking"
-    motions: Path = Field(description="motion-set spec (YAML), relative to the working directory")
-    sampling: MotionSamplingSpec = Field(default_factory=MotionSamplingSpec, description="start states and RSI noise")
-    episode_length_s: float = Field(10.0, gt=0)
-    rewards: dict[str, Term] = Field(default_factory=_default_rewards)
-    anchor_height_limit: float = Field(0.25, description="m, terminate beyond this anchor height error")
-    gravity_z_limit: float = Field(0.8, description="terminate beyond this anchor projected-gravity z difference")
-    end_effector_height_limit: float = Field(0.25, description="m, ankles and wrists")
 
 
 # --- pure term functions ---------------------------------------------------------------

@@ -8,53 +8,20 @@ ends the episode.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
 import torch
-from pydantic import Field
 from torch import Tensor
 
 from hmpzoo.assets import g1
 from hmpzoo.eval.metrics import is_fallen, tilt_rad
-from hmpzoo.specs.base import Spec
+from hmpzoo.tasks.config import CommandRange, Range, VelocityTaskSpec
 from hmpzoo.tasks.curriculum import curriculum_level
 from hmpzoo.utils.quat import projected_gravity, rotate_inverse
 
 if TYPE_CHECKING:
     from hmpzoo.envs.env import LocomotionEnv
     from hmpzoo.envs.random import Draws
-
-Range = tuple[float, float]
-
-
-class CommandRange(Spec):
-    vx: Range = (-1.0, 3.0)
-    vy: Range = (-1.0, 1.0)
-    wz: Range = (-3.0, 3.0)
-
-
-class VelocityRewardSpec(Spec):
-    track_lin_vel: float = 1.0
-    track_ang_vel: float = 0.5
-    lin_vel_std: float = 0.5
-    ang_vel_std: float = 0.5
-    flat_orientation: float = -1.0
-    action_rate: float = -0.01
-    fall: float = -10.0
-
-
-class VelocityTaskSpec(Spec):
-    """Velocity commands, their curriculum, rewards and the episode length."""
-
-    kind: Literal["task"] = "task"
-    name: Literal["velocity"] = "velocity"
-    episode_length_s: float = Field(20.0, gt=0)
-    resample_s: float = Field(10.0, gt=0, description="seconds between command resamples")
-    initial: CommandRange = CommandRange(vx=(0.0, 1.0), vy=(0.0, 0.0), wz=(0.0, 0.0))
-    final: CommandRange = CommandRange()
-    curriculum_iterations: int = Field(1500, ge=0, description="PPO iterations to widen initial -> final")
-    standing_share: float = Field(0.0, ge=0, le=1, description="share of commands that are exactly zero")
-    rewards: VelocityRewardSpec = VelocityRewardSpec()
 
 
 def lerp_range(a: Range, b: Range, level: float) -> Range:

@@ -20,15 +20,10 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Discriminator, Field, PositiveInt, Tag, model_validator
 
-from hmpzoo.models.code_policy import CodePolicySpec
-from hmpzoo.models.expert import ExpertSpec
-from hmpzoo.models.joint_policy import JointPolicySpec
+from hmpzoo.models.config import CodePolicySpec, ExpertSpec, JointPolicySpec
 from hmpzoo.specs.base import Spec
 from hmpzoo.specs.run import RunSpec
-from hmpzoo.tasks.navigation import NavigationTaskSpec
-from hmpzoo.tasks.recovery import RecoveryTaskSpec
-from hmpzoo.tasks.tracking import TrackingTaskSpec
-from hmpzoo.tasks.velocity import VelocityTaskSpec
+from hmpzoo.tasks.config import NavigationTaskSpec, RecoveryTaskSpec, TrackingTaskSpec, VelocityTaskSpec
 
 
 class PPOSpec(Spec):

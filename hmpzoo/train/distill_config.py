@@ -14,13 +14,24 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, PositiveFloat, PositiveInt
+from pydantic import Field, NonNegativeFloat, NonNegativeInt, PositiveFloat, PositiveInt
 
-from hmpzoo.models.hmp import HMPSpec
+from hmpzoo.models.config import HMPSpec
+from hmpzoo.specs.base import Spec
 from hmpzoo.specs.run import RunSpec
-from hmpzoo.tasks.tracking import TrackingTaskSpec
+from hmpzoo.tasks.config import TrackingTaskSpec
 from hmpzoo.train.config import ResumeWarmupS
-from hmpzoo.train.distill_loss import DistillLossSpec
+
+
+class DistillLossSpec(Spec):
+    action: NonNegativeFloat = Field(10.0, description="lambda_a")
+    magnitude: NonNegativeFloat = Field(1.0, description="lambda_m after the anneal")
+    magnitude_start: NonNegativeFloat = Field(0.0, description="lambda_m at iteration 0")
+    magnitude_anneal_iterations: NonNegativeInt = Field(
+        2000, description="iterations of the linear lambda_m anneal (0: constant)"
+    )
+    temporal: NonNegativeFloat = Field(0.05, description="lambda_r")
+    commit: NonNegativeFloat = Field(1.0, description="lambda_q")
 
 
 class DistillSpec(RunSpec):

@@ -19,22 +19,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pydantic import Field, NonNegativeFloat, NonNegativeInt
 from torch import Tensor
 
 from hmpzoo.models.hmp import HMPTrainOutput
-from hmpzoo.specs.base import Spec
-
-
-class DistillLossSpec(Spec):
-    action: NonNegativeFloat = Field(10.0, description="lambda_a")
-    magnitude: NonNegativeFloat = Field(1.0, description="lambda_m after the anneal")
-    magnitude_start: NonNegativeFloat = Field(0.0, description="lambda_m at iteration 0")
-    magnitude_anneal_iterations: NonNegativeInt = Field(
-        2000, description="iterations of the linear lambda_m anneal (0: constant)"
-    )
-    temporal: NonNegativeFloat = Field(0.05, description="lambda_r")
-    commit: NonNegativeFloat = Field(1.0, description="lambda_q")
+from hmpzoo.train.distill_config import DistillLossSpec
 
 
 def magnitude_weight(iteration: int, spec: DistillLossSpec) -> float:

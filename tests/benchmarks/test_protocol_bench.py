@@ -51,8 +51,9 @@ from tensordict import TensorDict
 from hmpzoo.eval.policies import load_policy
 from hmpzoo.eval.protocol import load_protocol
 from hmpzoo.eval.runner import run_protocol
-from hmpzoo.models.code_policy import CodePolicy, CodePolicySpec
-from hmpzoo.models.hmp import HMP, HMPSpec
+from hmpzoo.models.code_policy import CodePolicy
+from hmpzoo.models.config import CodePolicySpec, HMPSpec
+from hmpzoo.models.hmp import HMP
 from hmpzoo.sim.bench import machine_info, run_bench
 from hmpzoo.sim.config import SimSpec
 from hmpzoo.specs.loader import load_spec

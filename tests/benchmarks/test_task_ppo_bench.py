@@ -35,7 +35,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from hmpzoo.models.hmp import HMP, HMPSpec
+from hmpzoo.models.config import HMPSpec
+from hmpzoo.models.hmp import HMP
 from hmpzoo.sim.bench import machine_info
 from hmpzoo.specs.loader import load_spec
 from hmpzoo.train.config import TrainSpec

@@ -56,8 +56,9 @@ def _spawn(fn, *args, timeout_s: float = 120.0) -> None:
 def _helpers_worker(rank: int, port: int, out: Path) -> None:
     _join_rank(rank, port)
     from hmpzoo import distributed
+    from hmpzoo.models.config import RVQSpec
     from hmpzoo.models.normalizer import RunningNorm
-    from hmpzoo.models.rvq import ResidualVQ, RVQSpec
+    from hmpzoo.models.rvq import ResidualVQ
 
     with distributed.session("cpu") as ranks:
         rec: dict = {"rank": ranks.rank, "world": ranks.world_size, "seed": distributed.rank_seed(5),
@@ -222,7 +223,8 @@ def test_sharded_eval_equals_the_one_process_run(tmp_path: Path) -> None:
     from hmpzoo.eval.protocol import load_protocol
     from hmpzoo.eval.results import read_result
     from hmpzoo.eval.runner import run_protocol
-    from hmpzoo.models.joint_policy import JointPolicy, JointPolicySpec
+    from hmpzoo.models.config import JointPolicySpec
+    from hmpzoo.models.joint_policy import JointPolicy
     from hmpzoo.sim.config import SimSpec
     from hmpzoo.specs.run import RunSpec
 

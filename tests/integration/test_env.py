@@ -10,7 +10,8 @@ from hmpzoo.envs.config import NoiseSpec, RandomizationSpec
 from hmpzoo.envs.env import LocomotionEnv
 from hmpzoo.sim import make_sim
 from hmpzoo.sim.config import SimSpec
-from hmpzoo.tasks.velocity import VelocityTask, VelocityTaskSpec
+from hmpzoo.tasks.config import VelocityTaskSpec
+from hmpzoo.tasks.velocity import VelocityTask
 
 
 def test_reset_leaves_the_policys_actions_intact() -> None:

@@ -26,7 +26,8 @@ from hmpzoo.eval.runner import run_protocol  # noqa: E402
 from hmpzoo.leaderboard import board as lb  # noqa: E402
 from hmpzoo.leaderboard.entry import LeaderboardError, entry_json, read_entry  # noqa: E402
 from hmpzoo.leaderboard.verify import verify  # noqa: E402
-from hmpzoo.models.joint_policy import JointPolicy, JointPolicySpec  # noqa: E402
+from hmpzoo.models.config import JointPolicySpec  # noqa: E402
+from hmpzoo.models.joint_policy import JointPolicy  # noqa: E402
 from hmpzoo.specs.loader import load_spec  # noqa: E402
 from hmpzoo.specs.run import RunSpec  # noqa: E402
 from hmpzoo.zoo import hub  # noqa: E402

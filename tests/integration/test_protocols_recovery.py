@@ -14,7 +14,8 @@ from hmpzoo.eval.protocol import load_protocol
 from hmpzoo.eval.runner import run_protocol, write_outputs
 from hmpzoo.sim import make_sim
 from hmpzoo.sim.config import SimSpec
-from hmpzoo.tasks.recovery import RecoveryTask, RecoveryTaskSpec
+from hmpzoo.tasks.config import RecoveryTaskSpec
+from hmpzoo.tasks.recovery import RecoveryTask
 
 
 def test_recovery_end_to_end(tmp_path: Path) -> None:

@@ -19,7 +19,8 @@ from hmpzoo.assets.config import RobotSpec
 from hmpzoo.eval.policies import load_policy
 from hmpzoo.eval.protocol import load_protocol
 from hmpzoo.eval.runner import ROLLOUTS, UNSHARDABLE, merge_shards
-from hmpzoo.models.joint_policy import JointPolicy, JointPolicySpec
+from hmpzoo.models.config import JointPolicySpec
+from hmpzoo.models.joint_policy import JointPolicy
 from hmpzoo.sim import make_sim
 from hmpzoo.sim.config import SimSpec
 

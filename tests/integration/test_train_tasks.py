@@ -22,9 +22,8 @@ from hmpzoo.cli.errors import UserError
 from hmpzoo.eval.policies import CodePolicyCheckpoint, JointPolicyCheckpoint, load_policy
 from hmpzoo.eval.protocol import ProtocolSpec
 from hmpzoo.eval.runner import run_protocol
-from hmpzoo.models.history import HistoryEncoderSpec
-from hmpzoo.models.hmp import HMP, HMPSpec
-from hmpzoo.models.rvq import RVQSpec
+from hmpzoo.models.config import HistoryEncoderSpec, HMPSpec, RVQSpec
+from hmpzoo.models.hmp import HMP
 from hmpzoo.specs.loader import SpecError, load_spec
 from hmpzoo.specs.run import RunSpec
 from hmpzoo.tasks.specs import load_task_spec

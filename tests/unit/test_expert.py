@@ -8,7 +8,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from hmpzoo.models.expert import ExpertActor, ExpertPolicy, ExpertSpec, deployment_contract
+from hmpzoo.models.config import ExpertSpec
+from hmpzoo.models.expert import ExpertActor, ExpertPolicy, deployment_contract
 from hmpzoo.zoo.checkpoint import CheckpointError
 
 

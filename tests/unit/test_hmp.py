@@ -9,17 +9,11 @@ import pytest
 import torch
 from safetensors.torch import save as st_save
 
-from hmpzoo.models.history import HistoryEncoderSpec
-from hmpzoo.models.hmp import HMP, STATE_KEY_PREFIXES, HMPSpec
+from hmpzoo.models.config import HistoryEncoderSpec, HMPSpec, RVQSpec
+from hmpzoo.models.hmp import HMP, STATE_KEY_PREFIXES
 from hmpzoo.models.normalizer import RunningNorm
-from hmpzoo.models.rvq import RVQSpec
-from hmpzoo.train.distill_loss import (
-    DistillLossSpec,
-    distill_loss,
-    distill_loss_from_output,
-    magnitude_weight,
-    temporal_loss,
-)
+from hmpzoo.train.distill_config import DistillLossSpec
+from hmpzoo.train.distill_loss import distill_loss, distill_loss_from_output, magnitude_weight, temporal_loss
 from hmpzoo.zoo.checkpoint import CONFIG_NAME, WEIGHTS_NAME, CheckpointError
 
 N = 24

@@ -14,14 +14,14 @@ from hmpzoo.assets.config import RobotSpec
 from hmpzoo.envs.config import NoiseSpec, RandomizationSpec
 from hmpzoo.envs.env import LocomotionEnv
 from hmpzoo.envs.hmp_action import HMPAction
-from hmpzoo.models.code_policy import CodePolicy, CodePolicySpec, actor_config, load_with_hmp
+from hmpzoo.models.code_policy import CodePolicy, actor_config, load_with_hmp
+from hmpzoo.models.config import CodePolicySpec, HistoryEncoderSpec, HMPSpec, RVQSpec
 from hmpzoo.models.distributions import MASKED_INDEX
-from hmpzoo.models.history import HistoryEncoderSpec
-from hmpzoo.models.hmp import HMP, HMPSpec
-from hmpzoo.models.rvq import RVQSpec
+from hmpzoo.models.hmp import HMP
 from hmpzoo.sim import make_sim
 from hmpzoo.sim.config import SimSpec
-from hmpzoo.tasks.velocity import VelocityTask, VelocityTaskSpec
+from hmpzoo.tasks.config import VelocityTaskSpec
+from hmpzoo.tasks.velocity import VelocityTask
 from hmpzoo.zoo.checkpoint import CheckpointError
 
 M, K, N = 4, 16, 4

@@ -22,11 +22,10 @@ from hmpzoo.cli.errors import run_guarded  # noqa: E402
 from hmpzoo.deploy import onnx as deploy  # noqa: E402
 from hmpzoo.eval.policies import load_policy  # noqa: E402
 from hmpzoo.models.code_policy import CodePolicy  # noqa: E402
-from hmpzoo.models.expert import ExpertPolicy, ExpertSpec, deployment_contract  # noqa: E402
-from hmpzoo.models.history import HistoryEncoderSpec  # noqa: E402
-from hmpzoo.models.hmp import HMP, HMPSpec  # noqa: E402
-from hmpzoo.models.joint_policy import JointPolicy, JointPolicySpec  # noqa: E402
-from hmpzoo.models.rvq import RVQSpec  # noqa: E402
+from hmpzoo.models.config import ExpertSpec, HistoryEncoderSpec, HMPSpec, JointPolicySpec, RVQSpec  # noqa: E402
+from hmpzoo.models.expert import ExpertPolicy, deployment_contract  # noqa: E402
+from hmpzoo.models.hmp import HMP  # noqa: E402
+from hmpzoo.models.joint_policy import JointPolicy  # noqa: E402
 from hmpzoo.zoo.checkpoint import CheckpointError  # noqa: E402
 from hmpzoo.zoo.refs import checkpoint_hashes  # noqa: E402
 

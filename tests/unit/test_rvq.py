@@ -7,7 +7,8 @@ import math
 import pytest
 import torch
 
-from hmpzoo.models.rvq import ResidualVQ, RVQSpec, quantize_estimate, rotation_trick
+from hmpzoo.models.config import RVQSpec
+from hmpzoo.models.rvq import ResidualVQ, quantize_estimate, rotation_trick
 
 
 def _pairs(d: int = 16, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:

@@ -14,10 +14,9 @@ from hmpzoo.envs.env import LocomotionEnv
 from hmpzoo.sim import make_sim
 from hmpzoo.sim.base import Sim
 from hmpzoo.sim.config import SimSpec
+from hmpzoo.tasks.config import GoalRingSpec, NavigationTaskSpec
 from hmpzoo.tasks.navigation import (
-    GoalRingSpec,
     NavigationTask,
-    NavigationTaskSpec,
     ScriptedGoals,
     approach_speed,
     goal_command,

@@ -21,18 +21,17 @@ from hmpzoo.motion.library import MotionLibrary
 from hmpzoo.sim import make_sim
 from hmpzoo.sim.base import Sim
 from hmpzoo.sim.config import SimSpec
+from hmpzoo.tasks.config import CommandRange, KickSpec, RecoveryTaskSpec
 from hmpzoo.tasks.recovery import (
     FallenStarts,
-    KickSpec,
     RecoveryTask,
-    RecoveryTaskSpec,
     fallen_frame_mask,
     kick_velocity,
     lowest_collision_point_m,
     lying_qpos,
     upright_reward,
 )
-from hmpzoo.tasks.velocity import CommandRange, sample_commands
+from hmpzoo.tasks.velocity import sample_commands
 from hmpzoo.utils.quat import from_rpy, rotate
 
 

@@ -7,10 +7,8 @@ from pathlib import Path
 import pytest
 
 from hmpzoo.specs.loader import SpecError
-from hmpzoo.tasks.navigation import NavigationTaskSpec
-from hmpzoo.tasks.recovery import RecoveryTaskSpec
+from hmpzoo.tasks.config import NavigationTaskSpec, RecoveryTaskSpec, VelocityTaskSpec
 from hmpzoo.tasks.specs import TASK_SPECS, load_task_spec
-from hmpzoo.tasks.velocity import VelocityTaskSpec
 
 TASKS = Path(__file__).resolve().parents[2] / "specs" / "tasks"
 

@@ -22,10 +22,9 @@ from hmpzoo.cli.app import app
 from hmpzoo.cli.errors import run_guarded
 from hmpzoo.eval.policies import load_policy
 from hmpzoo.models.code_policy import CodePolicy
-from hmpzoo.models.expert import ExpertPolicy, ExpertSpec
-from hmpzoo.models.history import HistoryEncoderSpec
-from hmpzoo.models.hmp import HMP, HMPSpec
-from hmpzoo.models.rvq import RVQSpec
+from hmpzoo.models.config import ExpertSpec, HistoryEncoderSpec, HMPSpec, RVQSpec
+from hmpzoo.models.expert import ExpertPolicy
+from hmpzoo.models.hmp import HMP
 from hmpzoo.utils.files import sha256_file
 from hmpzoo.zoo import add as zoo_add
 from hmpzoo.zoo import refs, registry
