@@ -144,6 +144,12 @@ def collect(env: LocomotionEnv, expert: ExpertPolicy, steps: int) -> tuple[Rollo
     return buf, logs
 
 
+def make_optimizer(hmp: HMP, spec: DistillSpec) -> torch.optim.Adam:
+    """Adam over the student's parameters; fused into one kernel a step on CUDA (the same update)."""
+    on_cuda = next(hmp.parameters()).device.type == "cuda"
+    return torch.optim.Adam(hmp.parameters(), lr=spec.learning_rate, fused=on_cuda or None)
+
+
 def learn(hmp: HMP, opt: torch.optim.Optimizer, batch: Rollout, iteration: int, spec: DistillSpec) -> dict[str, float]:
     """`epochs` x `minibatches` student updates on one rollout; means of the logged quantities.
 
@@ -226,7 +232,7 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
     for mod in hmp.modules():  # codebooks and normalisers: statistics of all ranks' batches (module docstring)
         if isinstance(mod, (ResidualVQ, RunningNorm)):
             mod.synchronized = world > 1
-    opt = torch.optim.Adam(hmp.parameters(), lr=spec.learning_rate)
+    opt = make_optimizer(hmp, spec)
     not_restored: tuple[str, ...] = ()
     if start_it > 0:
         meta = load_training_state(run_dir, {"student": hmp, "env": env}, opt, optional=("env",))

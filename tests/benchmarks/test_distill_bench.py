@@ -41,7 +41,7 @@ import torch
 from hmpzoo.models.hmp import HMP
 from hmpzoo.sim.bench import machine_info
 from hmpzoo.specs.loader import load_spec
-from hmpzoo.train.distill import Rollout, learn
+from hmpzoo.train.distill import Rollout, learn, make_optimizer
 from hmpzoo.train.distill_config import DistillSpec
 from hmpzoo.train.ppo import device_name
 
@@ -67,7 +67,7 @@ class _Setup:
         h = self.spec.hmp
         torch.manual_seed(0)
         self.hmp = HMP(h.model_copy(deep=True)).to(DEVICE).train()  # its own spec: `full_depth` flips it
-        self.opt = torch.optim.Adam(self.hmp.parameters(), lr=self.spec.learning_rate)
+        self.opt = make_optimizer(self.hmp, self.spec)
         randn = lambda *shape: torch.randn(*shape, device=DEVICE)  # noqa: E731
         self.batch = Rollout(
             p=randn(T, ENVS, h.obs_dim),
