@@ -185,7 +185,7 @@ class LocomotionEnv:
     # --- internals -----------------------------------------------------------------
     def _reset_envs(self, env_ids: Tensor) -> None:
         qpos, qvel = self.task.reset(env_ids)
-        u = self._randomize(env_ids)
+        first_push_s = self._draw_episode(env_ids)
         self.sim.reset(env_ids, qpos, qvel)
         self.episode_length_buf[env_ids] = 0
         self._timeout_offset[env_ids] = 0
@@ -193,11 +193,11 @@ class LocomotionEnv:
         self.prev_joint_action[env_ids] = 0.0
         self.history.reset(env_ids)
         self.action.reset(env_ids)
-        self._push_timer[env_ids] = u[:, 0]
+        self._push_timer[env_ids] = first_push_s
 
-    def _randomize(self, env_ids: Tensor) -> Tensor:
-        """One draw of the resetting envs: their next push time, and (randomization on) foot friction, torso COM
-        offset and encoder biases, applied here. Returns the draw (n, 1 or 34); column 0 is the push time."""
+    def _draw_episode(self, env_ids: Tensor) -> Tensor:
+        """One draw for the envs starting an episode: with randomization on, their foot friction, torso COM
+        offset and encoder biases (applied here); and the time of their first push, returned (n,) s."""
         r = self.randomization
         ranges = [r.push.interval_s]
         if r.enabled:
@@ -209,7 +209,7 @@ class LocomotionEnv:
             self.sim.set_com_offset(env_ids, g1.ANCHOR_BODY, offset)
             self.physics_params[env_ids] = u[:, 1:5]
             self.sim.set_encoder_bias(env_ids, u[:, 5:])
-        return u
+        return u[:, 0]
 
     def _push(self) -> None:
         p = self.randomization.push
