@@ -55,7 +55,6 @@ class EnvRandom:
 
     def __init__(self, seed: int, num_envs: int, device: torch.device | str = "cpu", env_offset: int = 0,
                  per_env: bool = True) -> None:  # fmt: skip
-        self.seed, self.num_envs, self.env_offset = seed, num_envs, env_offset
         self.device, self.per_env = torch.device(device), per_env
         self._all = torch.arange(num_envs, device=self.device)
         if per_env:
