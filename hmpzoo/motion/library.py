@@ -4,7 +4,7 @@
     clip_ids, frames = lib.sample(num_envs)             # adaptive start bins
     qpos, qvel = lib.rsi(clip_ids, frames)               # reference state init, with noise
     ref = lib.state(clip_ids, frames + 1)                # reference at the next control step
-    m_t = lib.command(clip_ids, frames + 1)              # (N, 64)
+    m_t = lib.command(clip_ids, frames + 1)              # (N, 64), also ref.command
     lib.update_failures(clip_ids, frames, failed)        # once per env step, episodes that ended
 
 Frames are integer indices at the library's `fps` (50 Hz, the control rate); a
@@ -42,7 +42,7 @@ class MotionState:
     joint_pos, joint_vel: (N, 29). body_pos_w, body_lin_vel_w, body_ang_vel_w: (N, 30, 3).
     body_quat_w: (N, 30, 4). qpos: (N, 36) MuJoCo free-joint root + joints.
     qvel: (N, 35): root linear velocity (world frame), root angular velocity (**base frame**,
-    as MuJoCo's free joint wants it), joint velocities.
+    as MuJoCo's free joint wants it), joint velocities. command: the motion command m_t (N, 64).
     """
 
     joint_pos: Tensor
@@ -53,6 +53,7 @@ class MotionState:
     body_ang_vel_w: Tensor
     qpos: Tensor
     qvel: Tensor
+    command: Tensor
 
 
 class MotionLibrary:
@@ -180,7 +181,7 @@ class MotionLibrary:
         # index_select: plain x[i] on a (F, 30, 4) CPU tensor is ~1000x slower in torch 2.13
         bp, bq = self.body_pos_w[i], self.body_quat_w.index_select(0, i)
         bv, bw = self.body_lin_vel_w[i], self.body_ang_vel_w[i]
-        return MotionState(jp, jv, bp, bq, bv, bw, self._qpos[i], self._qvel[i])
+        return MotionState(jp, jv, bp, bq, bv, bw, self._qpos[i], self._qvel[i], self._command[i])
 
     def _assemble(self, root_pos, root_quat, jp, root_v, root_w, jv) -> tuple[Tensor, Tensor]:
         n = len(jp)

@@ -201,7 +201,6 @@ class TrackingTask:
         anchor rewards score), the 14 tracked bodies of the robot and of the re-anchored target in the torso
         frame (42 + 42), physical parameters (4)."""
         sim, tgt, t, a = self.sim, self.target, self.tracked, self.anchor_in_tracked
-        command = self.lib.command(self.clip, self._next_frame())
         anchor_pos, anchor_quat = sim.body_pos_w[:, self.anchor], sim.body_quat_w[:, self.anchor]
         q = anchor_quat.unsqueeze(1).expand(-1, len(t), -1)
         body_b = rotate_inverse(q, sim.body_pos_w[:, t] - anchor_pos.unsqueeze(1)).flatten(1)
@@ -213,7 +212,7 @@ class TrackingTask:
         critic = torch.cat(
             (
                 p_clean,
-                command,
+                tgt.command,
                 rotate_inverse(sim.qpos[:, 3:7], sim.qvel[:, :3]),  # base linear velocity, base frame
                 sim.qpos[:, 2:3],
                 ori_err,
@@ -225,4 +224,4 @@ class TrackingTask:
             ),
             -1,
         )
-        return {"command": command, "critic": critic}
+        return {"command": tgt.command, "critic": critic}
