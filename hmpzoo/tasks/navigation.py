@@ -27,7 +27,7 @@ from torch import Tensor
 from hmpzoo.assets import g1
 from hmpzoo.eval.metrics import goal_reached, is_fallen, tilt_rad
 from hmpzoo.tasks.config import GoalRingSpec, NavigationTaskSpec
-from hmpzoo.tasks.curriculum import curriculum_level
+from hmpzoo.tasks.curriculum import at_level, curriculum_level
 from hmpzoo.utils.quat import projected_gravity, rotate_inverse, yaw
 
 if TYPE_CHECKING:
@@ -110,7 +110,7 @@ class RingGoals:
 
     def next(self, env_ids: Tensor, base_pos_w: Tensor, base_yaw: Tensor) -> Tensor:
         s = self.spec
-        outer = s.initial_max_radius_m + self.level * (s.max_radius_m - s.initial_max_radius_m)
+        outer = at_level(s.initial_max_radius_m, s.max_radius_m, self.level)
         off = sample_ring(self.rng.draws(env_ids).rand(2), s.min_radius_m, outer)
         return base_pos_w[:, :2] + off
 

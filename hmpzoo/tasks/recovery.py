@@ -44,7 +44,7 @@ from torch import Tensor
 from hmpzoo.assets import g1
 from hmpzoo.eval.metrics import is_fallen, is_upright, tilt_rad
 from hmpzoo.tasks.config import CommandRange, RecoveryTaskSpec
-from hmpzoo.tasks.curriculum import curriculum_level
+from hmpzoo.tasks.curriculum import at_level, curriculum_level
 from hmpzoo.tasks.velocity import base_velocity, lerp_commands, sample_commands, track_ang_vel, track_lin_vel
 from hmpzoo.utils.quat import from_rpy, multiply, rotate_inverse, yaw
 
@@ -205,7 +205,7 @@ class RecoveryTask:
         return lerp_commands(self.spec.initial_commands, self.spec.commands, self.level)
 
     def kick_scale(self) -> float:
-        return self.spec.initial_kick_scale + self.level * (1.0 - self.spec.initial_kick_scale)
+        return at_level(self.spec.initial_kick_scale, 1.0, self.level)
 
     @classmethod
     def from_spec(cls, spec: RecoveryTaskSpec, robot: Robot, device: torch.device | str = "cpu") -> RecoveryTask:

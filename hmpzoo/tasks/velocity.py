@@ -16,7 +16,7 @@ from torch import Tensor
 from hmpzoo.assets import g1
 from hmpzoo.eval.metrics import is_fallen, tilt_rad
 from hmpzoo.tasks.config import CommandRange, Range, VelocityTaskSpec
-from hmpzoo.tasks.curriculum import curriculum_level
+from hmpzoo.tasks.curriculum import at_level, curriculum_level
 from hmpzoo.utils.quat import projected_gravity, rotate_inverse
 
 if TYPE_CHECKING:
@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 
 
 def lerp_range(a: Range, b: Range, level: float) -> Range:
-    return (a[0] + level * (b[0] - a[0]), a[1] + level * (b[1] - a[1]))
+    return (at_level(a[0], b[0], level), at_level(a[1], b[1], level))
 
 
 def lerp_commands(a: CommandRange, b: CommandRange, level: float) -> CommandRange:
