@@ -361,11 +361,6 @@ def _files(model_type: str) -> list[str]:
     return files
 
 
-def _entry(folder: Path, rel: str) -> FileEntry:
-    p = folder / rel
-    return FileEntry(path=rel, size=p.stat().st_size, sha256=sha256_file(p))
-
-
 def add(
     source: str | os.PathLike[str],
     zoo_id: str,
@@ -483,7 +478,7 @@ def add(
             training=training,
             local=f"weights/{zoo_id}",
             hmp=_hmp_id(config, root) if model_type == "code_policy" else None,
-            files=[_entry(staged, rel) for rel in files],
+            files=[FileEntry.of(staged, rel) for rel in files],
             conversion=conversion,
             license=license,
         )

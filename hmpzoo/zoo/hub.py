@@ -88,12 +88,6 @@ def git_blob_sha1(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
-def file_entry(root: Path, rel: str) -> FileEntry:
-    """A manifest `FileEntry` (path, size, sha256) for `root/rel`."""
-    p = root / rel
-    return FileEntry(path=rel, size=p.stat().st_size, sha256=sha256_file(p))
-
-
 def _check_commit(repo: str, revision: str) -> None:
     if not REPO_RE.fullmatch(repo):
         raise HubError(f"{repo!r} is not a Hub repository id (org/name)")
@@ -429,7 +423,7 @@ def push(
         raise HubError(f"branch {branch!r} is a commit id; commits are made on a branch (e.g. main)")
     root = Path(path)
     load_pretrained(root)  # raises CheckpointError on anything untrustworthy
-    files = [file_entry(root, CONFIG_NAME), file_entry(root, WEIGHTS_NAME)]
+    files = [FileEntry.of(root, CONFIG_NAME), FileEntry.of(root, WEIGHTS_NAME)]
     card_bytes = model_card(card).encode()
     ep = endpoint_url(endpoint)
     api = HfApi(endpoint=ep, token=token)

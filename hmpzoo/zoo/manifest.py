@@ -33,6 +33,7 @@ from pydantic import AfterValidator, Field, field_validator, model_validator
 
 from hmpzoo.specs.base import Spec
 from hmpzoo.specs.loader import load_spec
+from hmpzoo.utils.files import sha256_file
 
 COMMIT_RE = re.compile(r"^[0-9a-f]{40}$")
 SHA256_RE = re.compile(r"^[0-9a-f]{64}$")
@@ -105,6 +106,12 @@ class FileEntry(Spec):
                 "(other weight formats may carry pickles)"
             )
         return v
+
+    @classmethod
+    def of(cls, root: Path, rel: str) -> FileEntry:
+        """The entry (path, size, sha256) of the file `root/rel` as it is now."""
+        p = root / rel
+        return cls(path=rel, size=p.stat().st_size, sha256=sha256_file(p))
 
 
 class Training(Spec):
