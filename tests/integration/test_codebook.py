@@ -103,3 +103,8 @@ def test_distillation_fidelity_expert_vs_hmp_through_eval(tmp_path: Path, run_di
     a = by_kind["expert"].tables["episodes"].array("action_norm")
     b = by_kind["hmp"].tables["episodes"].array("action_norm")
     assert not np.array_equal(a, b)
+    # each row names its start clip, and the clip of its first termination exactly when it terminated
+    for r in by_kind.values():
+        for row in r.tables["episodes"].rows:
+            assert row["start_clip"].startswith("synthetic")
+            assert row["terminated_clip"].startswith("synthetic") if row["terminated"] else row["terminated_clip"] == ""
