@@ -9,7 +9,8 @@ protocol runners write them):
     falls:    env t_fall_s t_upright_s                                    -> recovery_timeline.png
     stages:   stage perplexity                                            -> stage_perplexity.png
 
-and always `report.md` (the aggregates and the provenance).
+and always `report.md`: the aggregates, a per-clip table where the episodes table has
+`start_clip terminated_clip body_pos_error_mm` (tracking_fidelity), and the provenance.
 """
 
 from __future__ import annotations
@@ -116,13 +117,30 @@ def comparison_table(comparisons: Sequence[Comparison], label_a: str, label_b: s
     return t
 
 
-def markdown_report(result: Result) -> str:
-    """A Markdown page: title, aggregates table, protocol and provenance."""
-    p, prov = result.protocol, result.provenance
+def per_clip_table(result: Result) -> str:
+    """Per clip of a tracking result: rollouts started on it, their mean body position error, and the
+    first terminations that happened on it (a rollout moves on to a new clip when one ends). Markdown."""
+    rows = result.tables["episodes"].rows
+    clips = sorted({r["start_clip"] for r in rows} | {r["terminated_clip"] for r in rows} - {""})
     lines = [
-        f"# {result.label}: {p.name}",
-        "",
-        markdown_table(result),
+        "| clip | rollouts started | body position error (mm) of those | first terminations on it |",
+        "|---|---:|---:|---:|",
+    ]
+    for c in clips:
+        errs = [r["body_pos_error_mm"] for r in rows if r["start_clip"] == c and r["body_pos_error_mm"] is not None]
+        ended = sum(r["terminated_clip"] == c for r in rows)
+        lines.append(f"| {c} | {len(errs)} | {fmt(float(np.mean(errs))) if errs else '—'} | {ended} |")
+    return "\n".join(lines) + "\n"
+
+
+def markdown_report(result: Result) -> str:
+    """A Markdown page: title, aggregates table, the per-clip table of a tracking result, protocol and
+    provenance."""
+    p, prov = result.protocol, result.provenance
+    lines = [f"# {result.label}: {p.name}", "", markdown_table(result)]
+    if _has(result, "episodes", ("start_clip", "terminated_clip", "body_pos_error_mm")):
+        lines += ["## Per clip", "", per_clip_table(result)]
+    lines += [
         "## Protocol",
         "",
         f"- {p.name} version {p.version}, sha256 `{p.sha256}`",

@@ -84,6 +84,34 @@ def test_write_report_velocity(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp files left
 
 
+def test_markdown_report_of_a_tracking_result_has_a_per_clip_table():
+    others = ("body_orient_error_rad", "joint_pos_error_rad", "action_norm", "action_rate")
+    ep = Table.from_columns(
+        [
+            Column(name="env", type="int"),
+            Column(name="body_pos_error_mm", type="float"),
+            *(Column(name=c, type="float") for c in others),
+            Column(name="terminated", type="bool"),
+            Column(name="start_clip", type="str"),
+            Column(name="terminated_clip", type="str"),
+        ],
+        {
+            "env": np.arange(4),
+            "body_pos_error_mm": [60.0, 70.0, 90.0, 50.0],
+            **{c: np.ones(4) for c in others},
+            "terminated": [False, True, True, False],
+            "start_clip": ["walk", "walk", "fall", "walk"],
+            "terminated_clip": ["", "jog", "fall", ""],
+        },
+    )
+    r = make_result(load_protocol("tracking_fidelity_cpu64"), {"episodes": ep}, _prov(), label="expert")
+    md = report.markdown_report(r)
+    assert "## Per clip" in md
+    # jog: no rollout started there, one terminated there; walk: 3 started (mean 60 mm), none ended there
+    assert "| fall | 1 | 90.0 | 1 |" in md and "| jog | 0 | — | 1 |" in md and "| walk | 3 | 60.0 | 0 |" in md
+    assert "## Per clip" not in report.markdown_report(_velocity_result())
+
+
 def test_write_report_speed_recovery_codebook_tables(tmp_path):
     spec = load_protocol("speed_progression_cpu64")
     v = np.repeat(spec.speed_progression.speeds_mps, 8)
