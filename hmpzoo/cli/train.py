@@ -23,13 +23,18 @@ def train_cmd(
     """Train a policy from a spec; the run folder holds the training state, a CSV log and the spec."""
     from hmpzoo import distributed
     from hmpzoo.specs.loader import load_spec, read_spec
+    from hmpzoo.train.curves import CURVES_FILE
 
     kind = read_spec(spec_file, set_)[0].get("kind", "train")
     if kind == "distill":  # phase 2: the HMP distilled from an expert
+        from hmpzoo.train.curves import plot_distill_log as plot
+        from hmpzoo.train.distill import LOG_FILE
         from hmpzoo.train.distill import distill as run
         from hmpzoo.train.distill_config import DistillSpec as kind_spec
     else:
         from hmpzoo.train.config import TrainSpec as kind_spec
+        from hmpzoo.train.curves import plot_training_log as plot
+        from hmpzoo.train.ppo import LOG_FILE
         from hmpzoo.train.ppo import train as run
 
     spec = load_spec(kind_spec, spec_file, set_)
@@ -41,6 +46,8 @@ def train_cmd(
             f"[green]ok[/] {s.run_dir}: iterations {s.first_iteration} -> {s.last_iteration} "
             f"in {s.wall_s:.0f} s ({s.steps_per_s:,.0f} env steps/s{on})"
         )
+        if (s.run_dir / LOG_FILE).is_file():  # a chunk that ran no iteration wrote no log
+            Console(stderr=True).print(f"curves: {plot(s.run_dir / LOG_FILE, s.run_dir / CURVES_FILE)}")
         if s.warmup_steps:
             Console(stderr=True).print(f"resumed after a warm-up of {s.warmup_steps} env steps (no learning)")
         if s.not_restored:

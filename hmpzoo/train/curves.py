@@ -1,4 +1,5 @@
-"""Training curves as PNG, from a run's CSV log (reward, episode length, reward terms, throughput)."""
+"""Training curves as PNG, from a run's CSV log: PPO (reward, episode length, reward terms, throughput) or
+distillation (losses, latent norms, per-stage perplexity and code usage)."""
 
 from __future__ import annotations
 
@@ -49,3 +50,35 @@ def plot_training_log(log_csv: Path, png: Path, title: str = "") -> Path:
     cards = devices(log_csv)
     fig.suptitle(" · ".join([title or log_csv.parent.name, *([", ".join(cards)] if cards else [])]))
     return save_figure(fig, png)
+
+
+def plot_distill_log(log_csv: Path, png: Path, title: str = "") -> Path:
+    """Four panels against the iteration: the loss terms (log scale), |y|, |y_hat| and |y - y_hat|, each stage's
+    perplexity (of K codes) and code usage. The title ends with the cards of the log's `device` column."""
+    c = read_log(log_csv)
+    it = c["iteration"]
+    fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True, layout="constrained")
+    for name in ("loss_action", "loss_magnitude", "loss_temporal", "loss_commit"):
+        ax[0, 0].plot(it, c[name], label=name[5:], lw=1)
+    ax[0, 0].set_yscale("log")
+    ax[0, 0].set_ylabel("loss term (unweighted)")
+    ax[0, 0].legend(fontsize=7)
+    for name, label in (("y_norm", "|y|"), ("yhat_norm", "|y_hat|"), ("quant_error", "|y - y_hat|")):
+        ax[0, 1].plot(it, c[name], label=label, lw=1)
+    ax[0, 1].set_ylabel("latent norm")
+    ax[0, 1].legend(fontsize=7)
+    stages = sorted(int(k.split("_")[1]) for k in c if k.startswith("perplexity_") and k[11:].isdigit())
+    for m in stages:
+        ax[1, 0].plot(it, c[f"perplexity_{m}"], label=f"stage {m}", lw=1)
+        ax[1, 1].plot(it, c[f"usage_{m}"], label=f"stage {m}", lw=1)
+    ax[1, 0].set_ylabel("perplexity (batch)")
+    ax[1, 0].legend(fontsize=7, ncol=2)
+    ax[1, 1].set_ylabel("share of codes used (batch)")
+    for a in ax[1]:
+        a.set_xlabel("distillation iteration")
+    cards = devices(log_csv)
+    fig.suptitle(" · ".join([title or log_csv.parent.name, *([", ".join(cards)] if cards else [])]))
+    return save_figure(fig, png)
+
+
+CURVES_FILE = "train_curves.png"  # beside the log in a run folder

@@ -131,6 +131,7 @@ def test_cli_train_runs_a_distill_spec(tmp_path: Path, expert: Path, capsys) -> 
     assert run_guarded(app, argv) == 0, capsys.readouterr().err
     run = tmp_path / "hmp_smoke_cpu"
     assert len(_rows(run)) == 1 and (run / HMP_DIR / "model.safetensors").is_file()
+    assert (run / "train_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the distillation curves
     assert "iterations 0 -> 1" in capsys.readouterr().err
     # a missing expert is one line for the user, not a traceback
     argv[5] = f"expert={tmp_path / 'nope'}"

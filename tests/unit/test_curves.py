@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
-from hmpzoo.train.curves import devices, plot_training_log, read_log
+from hmpzoo.train.curves import devices, plot_distill_log, plot_training_log, read_log
 
 
 def test_curves_from_a_log_with_two_cards(tmp_path: Path) -> None:
@@ -17,4 +18,18 @@ def test_curves_from_a_log_with_two_cards(tmp_path: Path) -> None:
     cols = read_log(log)
     assert "device" not in cols and cols["episode_length_s"] == [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]
     png = plot_training_log(log, tmp_path / "curves.png", "run")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_distillation_curves_from_a_log_with_inactive_stages(tmp_path: Path) -> None:
+    log = tmp_path / "distill_log.csv"
+    stages = [f"perplexity_{m}" for m in (1, 2)] + [f"usage_{m}" for m in (1, 2)]
+    head = "iteration,loss_action,loss_magnitude,loss_temporal,loss_commit,y_norm,yhat_norm,quant_error,"
+    rows = [head + ",".join(stages) + ",perplexity_mean,device"]
+    # stage 2 inactive (quantizer dropout) at odd iterations: an empty cell
+    rows += [f"{i},0.1,0.01,0.02,0.003,1.0,0.9,0.3,300,{'' if i % 2 else 200},0.5,{'' if i % 2 else 0.4},250,cpu"
+             for i in range(6)]  # fmt: skip
+    log.write_text("\n".join(rows) + "\n")
+    assert math.isnan(read_log(log)["perplexity_2"][1])
+    png = plot_distill_log(log, tmp_path / "curves.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
