@@ -45,11 +45,7 @@ def plot_training_log(log_csv: Path, png: Path, title: str = "") -> Path:
     ax[1, 0].legend(fontsize=7, ncol=2)
     ax[1, 1].plot(it, c["steps_per_s"])
     ax[1, 1].set_ylabel("env steps / s")
-    for a in ax[1]:
-        a.set_xlabel("PPO iteration")
-    cards = devices(log_csv)
-    fig.suptitle(" · ".join([title or log_csv.parent.name, *([", ".join(cards)] if cards else [])]))
-    return save_figure(fig, png)
+    return _finish(fig, ax, "PPO iteration", log_csv, png, title)
 
 
 def plot_distill_log(log_csv: Path, png: Path, title: str = "") -> Path:
@@ -74,8 +70,13 @@ def plot_distill_log(log_csv: Path, png: Path, title: str = "") -> Path:
     ax[1, 0].set_ylabel("perplexity (batch)")
     ax[1, 0].legend(fontsize=7, ncol=2)
     ax[1, 1].set_ylabel("share of codes used (batch)")
+    return _finish(fig, ax, "distillation iteration", log_csv, png, title)
+
+
+def _finish(fig, ax, xlabel: str, log_csv: Path, png: Path, title: str) -> Path:
+    """Label the bottom row's x axes, title the figure (its title or the run folder, then the log's cards), save."""
     for a in ax[1]:
-        a.set_xlabel("distillation iteration")
+        a.set_xlabel(xlabel)
     cards = devices(log_csv)
     fig.suptitle(" · ".join([title or log_csv.parent.name, *([", ".join(cards)] if cards else [])]))
     return save_figure(fig, png)
