@@ -108,6 +108,10 @@ class TrackingTask:
         self._ref = self._target = None
         return self.lib.rsi(clip, frame, draws=draws)
 
+    def log_stats(self) -> dict[str, float]:
+        """Columns of the training log: how adaptive sampling spreads the starts (`BinSampler.log_stats`)."""
+        return self.lib.sampler.log_stats()
+
     def state_dict(self) -> dict[str, Tensor]:
         """What a resumed training run carries over: the adaptive sampler's failure EMA per bin (B,)."""
         return {"bin_failure_ema": self.lib.sampler.ema}

@@ -347,6 +347,7 @@ def _row(it: int, r: Iteration, steps: int, alg: PPO, env: LocomotionEnv) -> dic
         "action_std": float(alg.get_policy().output_std.detach().mean()),
         "curriculum_level": float(getattr(env.task, "level", float("nan"))),
         "device": device_name(torch.device(env.device)),
+        **(env.task.log_stats() if hasattr(env.task, "log_stats") else {}),  # the tracking task's sampler
     }
     keys = sorted({k for d in r.episode_logs for k in d})
     for k in keys:

@@ -36,6 +36,9 @@ def test_reward_rises_and_resume_continues(tmp_path: Path) -> None:
     rewards = [float(r["reward"]) for r in _rows(s.run_dir)]
     assert len(rewards) == 8 and all(map(torch.isfinite, torch.tensor(rewards)))
     assert sum(rewards[-3:]) / 3 > sum(rewards[:2]) / 2, rewards
+    last = _rows(s.run_dir)[-1]  # where the adaptive sampler sends the starts (3 clips of equal length: base 1/3)
+    assert 0.0 < float(last["sampling_entropy"]) <= 1.0
+    assert float(last["sampling_top_clip_share"]) >= float(last["sampling_top_clip_base_share"]) > 0.0
 
     # the adaptive sampler's failure EMA is part of the state, and a resumed env starts from it
     saved = load_file(str(s.run_dir / STATE_FILE))["env.task.bin_failure_ema"]

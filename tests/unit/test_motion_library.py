@@ -154,6 +154,12 @@ def test_adaptive_sampling_moves_toward_failing_bins(robot: Robot, synthetic_cli
     floor = 0.1 / s.num_bins
     torch.testing.assert_close(p[9] / p[8], base[9] / base[8])  # both at the floor: ratio as in base
     assert s.scores()[9] == pytest.approx(floor)
+    # the log's view: clip 1 holds the failing bin, so it gets more than its base share (0.5) of the starts
+    stats = s.log_stats()
+    torch.testing.assert_close(s.clip_probabilities().sum(), torch.tensor(1.0))
+    assert stats["sampling_top_clip_share"] == pytest.approx(float(p[5:].sum()))
+    assert stats["sampling_top_clip_base_share"] == pytest.approx(0.5) and stats["sampling_top_clip_share"] > 0.5
+    assert 0.0 < stats["sampling_entropy"] < 1.0
     ids, frames = lib.sample(EnvRandom(0, 50000).all())
     hit = (s.bin_of(ids, frames) == b).float().mean().item()
     assert abs(hit - p[b].item()) < 0.01
@@ -168,3 +174,4 @@ def test_adaptive_sampling_moves_toward_failing_bins(robot: Robot, synthetic_cli
     )
     off.update_failures(torch.tensor([1]), torch.tensor([130]), torch.tensor([True]))
     torch.testing.assert_close(off.bin_probabilities(), off.sampler.base)
+    assert off.sampler.log_stats()["sampling_top_clip_share"] == pytest.approx(0.5)
