@@ -25,22 +25,28 @@ from hmpzoo.sim import make_sim
 from hmpzoo.sim.config import SimSpec
 
 ENVS, SHARDS = 4, 2
-SIZE = {"velocity_tracking": 3.0, "recovery": 8.0, "speed_progression": None, "navigation": 4.0}
+SIZE = {"velocity_tracking": 3.0, "recovery": 8.0, "speed_progression": None, "navigation": 4.0,
+        "tracking_fidelity": 3.0}  # fmt: skip
+OVERRIDES = {"tracking_fidelity": ["tracking_fidelity.motion_set=motions/synthetic_tiny.yaml"]}
+COMMAND_DIM = {"tracking_fidelity": 64}  # the motion command m_t; the others: a velocity command
 
 
 @pytest.fixture(scope="module")
-def policy(tmp_path_factory) -> Path:
-    torch.manual_seed(1)
-    p = JointPolicy(JointPolicySpec(hidden_dims=(32, 16), critic_dims=(16,)).expert_spec(), obs_dim=93, command_dim=3,
-                    action_dim=29)  # fmt: skip
-    p.contract = {"training": {"task": "velocity (random init, untrained)"}}
-    folder = tmp_path_factory.mktemp("policy")
-    p.save_pretrained(folder)
-    return folder
+def policies(tmp_path_factory) -> dict[int, Path]:
+    """Random joint-space networks by command size: 3 (velocity commands) and 64 (tracking's motion command)."""
+    folders = {}
+    for command_dim in (3, 64):
+        torch.manual_seed(1)
+        p = JointPolicy(JointPolicySpec(hidden_dims=(32, 16), critic_dims=(16,)).expert_spec(), obs_dim=93,
+                        command_dim=command_dim, action_dim=29)  # fmt: skip
+        p.contract = {"training": {"task": "random init, untrained"}}
+        folders[command_dim] = tmp_path_factory.mktemp("policy")
+        p.save_pretrained(folders[command_dim])
+    return folders
 
 
 def _tables(robot, name: str, policy_dir: Path, num_envs: int, offset: int, monkeypatch) -> dict:
-    over = [f"num_envs={num_envs}", "bootstrap.n_resamples=200"]
+    over = [f"num_envs={num_envs}", "bootstrap.n_resamples=200", *OVERRIDES.get(name, [])]
     if SIZE[name] is not None:
         over.append(f"duration_s={SIZE[name]}")
     protocol = load_protocol(name, over)
@@ -53,8 +59,9 @@ def _tables(robot, name: str, policy_dir: Path, num_envs: int, offset: int, monk
 
 
 @pytest.mark.parametrize("name", sorted(SIZE))
-def test_shards_merge_into_the_one_batch_rows(name: str, robot, policy: Path, monkeypatch) -> None:
+def test_shards_merge_into_the_one_batch_rows(name: str, robot, policies: dict[int, Path], monkeypatch) -> None:
     assert name not in UNSHARDABLE
+    policy = policies[COMMAND_DIM.get(name, 3)]
     one = merge_shards([_tables(robot, name, policy, ENVS, 0, monkeypatch)], ENVS)
     local = ENVS // SHARDS
     shards = [_tables(robot, name, policy, local, r * local, monkeypatch) for r in range(SHARDS)]
@@ -62,3 +69,5 @@ def test_shards_merge_into_the_one_batch_rows(name: str, robot, policy: Path, mo
     assert merged.keys() == one.keys()
     for table in one:
         assert merged[table].rows == one[table].rows, table
+    if name == "tracking_fidelity":  # the rows name clips (str columns), and the untrained policy fails some
+        assert any(r["terminated_clip"] for r in one["episodes"].rows)
