@@ -180,20 +180,19 @@ class ResetNoiseSpec(Spec):
 
 
 class AdaptiveSamplingSpec(Spec):
-    """Sampling of start times by past failures (mjlab/BeyondMimic): one bin per `bin_s` of each clip.
+    """Sampling of start times by past failures: one bin per `bin_s` of each clip (`hmpzoo.motion.sampling`).
 
-    After each `update_failures`, ema_b <- (1 - alpha) ema_b + alpha * failures_b;
-    the score of a bin is max(smoothed ema_b, uniform_ratio / num_bins), where the
-    smoothing adds lambda^k * ema_{b+k} of the next `kernel_size` bins of the same
-    clip (a failure may be caused a little earlier); the sampling probability
-    of a bin is ∝ base weight × score. The default, no smoothing, is mjlab's
-    (its kernel of size 1 holds the bin itself).
+    Each env step decays two EMAs by (1 - alpha), the failures that happen in each bin and the env-steps spent
+    there; a bin's failure rate is their ratio, smoothed by adding lambda^k times the rate of the k-th next bin
+    of the same clip, k <= `kernel_size` (a failure may be caused a little earlier). Starts are drawn from
+    (1 - uniform_ratio) x (base x rate, normalised) + uniform_ratio x base. mjlab/BeyondMimic score a bin by its
+    EMA of failure counts instead; across many clips counts feed on themselves (see the sampling module).
     """
 
     enabled: bool = True
     bin_s: PositiveFloat = 1.0
     alpha: float = Field(0.001, gt=0, le=1)
-    uniform_ratio: float = Field(0.1, gt=0)
+    uniform_ratio: float = Field(0.1, ge=0, le=1, description="share of starts drawn from the base distribution")
     kernel_size: int = Field(0, ge=0, description="bins ahead added to a bin's score")
     kernel_lambda: float = Field(0.8, ge=0)
 

@@ -5,7 +5,8 @@
     qpos, qvel = lib.rsi(clip_ids, frames)               # reference state init, with noise
     ref = lib.state(clip_ids, frames + 1)                # reference at the next control step
     m_t = lib.command(clip_ids, frames + 1)              # (N, 64), also ref.command
-    lib.update_failures(clip_ids, frames, failed)        # once per env step, episodes that ended
+    lib.observe(clip_ids, frames)                        # once per env step, every env (adaptive sampling)
+    lib.update_failures(clip_ids, frames, failed)        # the episodes that ended
 
 Frames are integer indices at the library's `fps` (50 Hz, the control rate); a
 frame past a clip's end reads its last frame (`num_frames` says where it ends).
@@ -163,9 +164,13 @@ class MotionLibrary:
         failure bins."""
         return self.sampler.sample(draws)
 
+    def observe(self, clip_ids: Tensor, frames: Tensor) -> None:
+        """Once per env step, every env's clip id (N,) and frame (N,): where the envs spend their steps."""
+        self.sampler.observe(clip_ids, frames)
+
     def update_failures(self, clip_ids: Tensor, frames: Tensor, failed: Tensor) -> None:
         """Report the episodes that ended this step: their clip ids (N,), frame at the end (N,),
-        failed (N,) bool (True: terminated, False: time-out). Call once per env step."""
+        failed (N,) bool (True: terminated, False: time-out)."""
         self.sampler.update(clip_ids, frames, failed)
 
     def bin_probabilities(self) -> Tensor:

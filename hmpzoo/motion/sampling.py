@@ -1,12 +1,21 @@
-"""Start-time sampling over all clips, adaptive to where episodes fail (mjlab/BeyondMimic scheme).
+"""Start-time sampling over all clips, adaptive to where episodes fail (after mjlab/BeyondMimic).
 
 Every clip is cut into bins of `bin_s` seconds (the last one may be shorter).
 The base probability of a bin is its clip's share (∝ weight × duration, or ∝
 weight) split over the clip's bins by their length. With adaptive sampling on,
-each `update` decays a per-bin failure EMA and adds the failures it reports;
-a bin's score is max(smoothed EMA, uniform_ratio / num_bins) and its sampling
-probability is ∝ base × score, so bins where episodes fail are drawn more often
-while every bin keeps a floor.
+a bin is scored by its failure rate: an EMA of the failures that happen in it
+over an EMA of the env-steps spent in it (`observe` decays both once per env
+step and counts where every env is; `update` adds the failures of the episodes
+that end). The sampling probability is a mixture,
+
+    p_b = (1 - u) · base_b · rate~_b / sum_c base_c · rate~_c  +  u · base_b,     u = uniform_ratio,
+
+rate~ the rate smoothed over the next `kernel_size` bins of the same clip (base alone while no bin has failed).
+
+Why a rate, not mjlab's EMA of failure counts: a count grows with how often a bin is drawn, so across many
+clips the counts feed on themselves (mass flows to one clip and stays there: in the expert run of 2026-12-12,
+98.7% of the starts went to the fall-and-get-up clip, 25.8% of the set's duration, after 1,054 iterations). A
+rate does not depend on how often its bin is drawn, and the mixture keeps u of the starts on the base.
 """
 
 from __future__ import annotations
@@ -57,7 +66,8 @@ class BinSampler:
         share = w / w.sum()
         frames = num_frames.to(d, torch.float64)
         self.base = (share[self.bin_clip] * self.bin_len / frames[self.bin_clip]).float()  # (B,) sums to 1
-        self.ema = torch.zeros(self.num_bins, device=d)  # (B,) failure EMA
+        self.fail_ema = torch.zeros(self.num_bins, device=d)  # (B,) failures a step, EMA
+        self.visit_ema = torch.zeros(self.num_bins, device=d)  # (B,) env-steps spent in the bin a step, EMA
         # bins k ahead that belong to the same clip, for the smoothing kernel
         self._ahead = [
             (k, (self.bin_start + k * per_bin) < frames[self.bin_clip].long()) for k in range(1, spec.kernel_size + 1)
@@ -69,21 +79,29 @@ class BinSampler:
         b = torch.minimum(b, self.clip_num_bins[clip_ids] - 1)
         return self.clip_first_bin[clip_ids] + b
 
+    def rates(self) -> Tensor:
+        """(B,) failures per env-step spent in each bin (EMAs), 0 where no env has been."""
+        return torch.where(self.visit_ema > 0, self.fail_ema / self.visit_ema.clamp_min(1e-30), 0.0)
+
     def scores(self) -> Tensor:
-        """(B,) max(smoothed failure EMA, uniform_ratio / B)."""
-        s = self.ema.clone()
+        """(B,) the failure rate plus lambda^k times that of the k-th next bin of the same clip, k <= kernel_size."""
+        r = self.rates()
+        s = r.clone()
         for k, ok in self._ahead:
             nxt = torch.zeros_like(s)
-            nxt[: self.num_bins - k] = self.ema[k:]
+            nxt[: self.num_bins - k] = r[k:]
             s = s + (self.spec.kernel_lambda**k) * nxt * ok
-        return s.clamp_min(self.spec.uniform_ratio / self.num_bins)
+        return s
 
     def probabilities(self) -> Tensor:
-        """(B,) sampling probability of each bin (sums to 1)."""
+        """(B,) sampling probability of each bin (sums to 1): the mixture of the module docstring."""
         if not self.spec.enabled:
             return self.base
-        p = self.base * self.scores()
-        return p / p.sum()
+        w = self.base * self.scores()
+        total = w.sum()
+        adaptive = torch.where(total > 0, w / total.clamp_min(1e-30), self.base)  # no host sync
+        u = self.spec.uniform_ratio
+        return (1.0 - u) * adaptive + u * self.base
 
     def sample(self, draws: Draws) -> tuple[Tensor, Tensor]:
         """One start per env of `draws`: clip ids (n,) and frames (n,), a bin by probability then a frame
@@ -93,15 +111,22 @@ class BinSampler:
         offset = (u * self.bin_len[bins]).long().clamp_max(self.bin_len[bins] - 1)
         return self.bin_clip[bins], self.bin_start[bins] + offset
 
+    def observe(self, clip_ids: Tensor, frames: Tensor) -> None:
+        """Once per env step, with every env's clip (N,) and frame (N,): decay both EMAs, count the env-steps
+        spent in each bin."""
+        a = self.spec.alpha
+        visits = torch.zeros(self.num_bins, device=self.device).index_add_(
+            0, self.bin_of(clip_ids, frames), torch.ones_like(frames, dtype=torch.float32)
+        )
+        self.fail_ema.mul_(1.0 - a)
+        self.visit_ema.mul_(1.0 - a).add_(a * visits)
+
     def update(self, clip_ids: Tensor, frames: Tensor, failed: Tensor) -> None:
-        """ema <- (1 - alpha) ema + alpha * (failures per bin); call once per env step with the
-        episodes that ended (failed: bool (N,), False for time-outs); empty tensors still decay."""
-        counts = torch.zeros(self.num_bins, device=self.device)
+        """Add the failures of the episodes that ended this step (clip ids, frames at the end, failed: bool (N,),
+        False for time-outs) to the bins they ended in; `observe` decays."""
         if failed.numel():
             bins = self.bin_of(clip_ids, frames)[failed.bool()]
-            counts.index_add_(0, bins, torch.ones_like(bins, dtype=counts.dtype))
-        a = self.spec.alpha
-        self.ema.mul_(1.0 - a).add_(a * counts)
+            self.fail_ema.index_add_(0, bins, torch.full_like(bins, self.spec.alpha, dtype=self.fail_ema.dtype))
 
     def entropy(self) -> float:
         """Entropy (nats) of the bin distribution: log(B) when uniform; lower when focused on failures."""

@@ -113,19 +113,22 @@ class TrackingTask:
         return self.lib.sampler.log_stats()
 
     def state_dict(self) -> dict[str, Tensor]:
-        """What a resumed training run carries over: the adaptive sampler's failure EMA per bin (B,)."""
-        return {"bin_failure_ema": self.lib.sampler.ema}
+        """What a resumed training run carries over: the adaptive sampler's EMAs per bin (B,) of failures and of
+        env-steps spent there."""
+        return {"bin_failure_ema": self.lib.sampler.fail_ema, "bin_visit_ema": self.lib.sampler.visit_ema}
 
     def load_state_dict(self, state: dict[str, Tensor]) -> None:
-        ema = self.lib.sampler.ema
-        saved = state["bin_failure_ema"]
-        if saved.shape != ema.shape:
-            raise ValueError(f"bin_failure_ema: saved shape {tuple(saved.shape)}, the motion set has "
-                             f"{tuple(ema.shape)} bins (another motion set?)")  # fmt: skip
-        ema.copy_(saved)
+        for key, mine in self.state_dict().items():
+            saved = state[key]
+            if saved.shape != mine.shape:
+                raise ValueError(f"{key}: saved shape {tuple(saved.shape)}, the motion set has "
+                                 f"{tuple(mine.shape)} bins (another motion set?)")  # fmt: skip
+            mine.copy_(saved)
 
     def advance(self) -> None:
         self.frame = self._next_frame()
+        if self.lib.sampler.spec.enabled:
+            self.lib.observe(self.clip, self.frame)  # where the envs spend this step, for the failure rates
         self._ref, self._target = self._target, None  # the frame observed last is the frame scored now
 
     def _next_frame(self) -> Tensor:

@@ -2,7 +2,7 @@
 
 Files in the run folder:
   training_state.safetensors   actor.* critic.* (or student.*), env.* (what the env must carry over, e.g. the
-                               adaptive motion sampler's failure EMA), optim.<param index>.<exp_avg|exp_avg_sq|step>
+                               adaptive motion sampler's EMAs), optim.<param index>.<exp_avg|exp_avg_sq|step>
   training_state.json          iteration, learning rate, optimizer param groups, spec name
 Both are written to temporary names and renamed, so an interrupted save leaves the last one intact.
 """

@@ -40,12 +40,13 @@ def test_reward_rises_and_resume_continues(tmp_path: Path) -> None:
     assert 0.0 < float(last["sampling_entropy"]) <= 1.0
     assert float(last["sampling_top_clip_share"]) >= float(last["sampling_top_clip_base_share"]) > 0.0
 
-    # the adaptive sampler's failure EMA is part of the state, and a resumed env starts from it
-    saved = load_file(str(s.run_dir / STATE_FILE))["env.task.bin_failure_ema"]
-    assert saved.sum() > 0
+    # the adaptive sampler's EMAs (failures, env-steps per bin) are part of the state; a resumed env starts from them
+    state = load_file(str(s.run_dir / STATE_FILE))
+    fails, visits = state["env.task.bin_failure_ema"], state["env.task.bin_visit_ema"]
+    assert fails.sum() > 0 and visits.sum() > 0
     env, alg, _ = build(_spec(tmp_path, 10))
     load_training_state(s.run_dir, _stateful(alg, env), alg.optimizer)
-    assert torch.equal(env.task.lib.sampler.ema, saved)
+    assert torch.equal(env.task.lib.sampler.fail_ema, fails) and torch.equal(env.task.lib.sampler.visit_ema, visits)
     env.sim.close()
 
     s2 = train(_spec(tmp_path, 10), resume=True, quiet=True)

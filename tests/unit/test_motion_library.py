@@ -128,47 +128,50 @@ def test_sampling_follows_clip_weights(robot: Robot, synthetic_clips: list[Clip]
     assert abs((ids == 1).float().mean().item() - 601 / 802) < 0.01
 
 
-def test_adaptive_sampling_moves_toward_failing_bins(robot: Robot, synthetic_clips: list[Clip]) -> None:
+def test_adaptive_sampling_by_failure_rates(robot: Robot, synthetic_clips: list[Clip]) -> None:
     spec = MotionSamplingSpec(adaptive=AdaptiveSamplingSpec(alpha=0.001, uniform_ratio=0.1, kernel_size=1))
     lib = MotionLibrary(synthetic_clips, robot, sampling=spec)
     s = lib.sampler
     assert s.num_bins == 10  # 201 frames a clip: four 1-s bins and a 1-frame bin each
     base = lib.bin_probabilities().clone()
-    torch.testing.assert_close(base, s.base)
-    fail_clip, fail_frame = 1, 130  # bin 2 of clip 1
-    b = int(s.bin_of(torch.tensor([fail_clip]), torch.tensor([fail_frame])))
-    assert b == 5 + 2
-    n = 200
-    for _ in range(n):
-        # 4 episodes end each step: one fails in bin b, one fails in clip 0 bin 0 half as often, 2 time out
-        ids = torch.tensor([fail_clip, 0, 0, 1])
-        frames = torch.tensor([fail_frame, 10, 200, 200])
-        lib.update_failures(ids, frames, torch.tensor([True, _ % 2 == 0, False, False]))
-    ema_b = 1 - (1 - 0.001) ** n
-    torch.testing.assert_close(s.ema[b], torch.tensor(ema_b))
-    p = lib.bin_probabilities()
-    assert p[b] > 3 * base[b]  # the failing bin is drawn much more often
-    assert p[b - 1] > base[b - 1]  # and, through the kernel, the bin before it
-    assert p[b + 1] < base[b + 1] and p[5] < base[5]  # others lose probability
-    assert p[0] > base[0] and p[0] < p[b]
-    floor = 0.1 / s.num_bins
-    torch.testing.assert_close(p[9] / p[8], base[9] / base[8])  # both at the floor: ratio as in base
-    assert s.scores()[9] == pytest.approx(floor)
+    torch.testing.assert_close(base, s.base)  # nothing failed yet: the base
+    b = int(s.bin_of(torch.tensor([1]), torch.tensor([130])))  # bin 2 of clip 1
+    c = int(s.bin_of(torch.tensor([0]), torch.tensor([10])))  # bin 0 of clip 0
+    assert (b, c) == (7, 0)
+
+    def run(lib: MotionLibrary, envs_in_b: int, fails_in_b: int, steps: int = 300) -> torch.Tensor:
+        """envs_in_b envs sit in bin b and 10 in bin c each step; fails_in_b fail in b, 1 in c."""
+        for _ in range(steps):
+            clip = torch.tensor([1] * envs_in_b + [0] * 10)
+            frame = torch.tensor([130] * envs_in_b + [10] * 10)
+            lib.observe(clip, frame)
+            failed = torch.zeros(len(clip), dtype=torch.bool)
+            failed[:fails_in_b], failed[envs_in_b] = True, True
+            lib.update_failures(clip, frame, failed)
+        return lib.bin_probabilities()
+
+    p = run(lib, envs_in_b=10, fails_in_b=2)
+    rates = torch.zeros(10)
+    rates[b], rates[c] = 0.2, 0.1  # failures per env-step: 2 of 10 in b, 1 of 10 in c
+    torch.testing.assert_close(s.rates(), rates)
+    score = rates.clone()
+    score[b - 1] += 0.8 * rates[b]  # the kernel: lambda x the next bin's rate, same clip only
+    w = base * score
+    torch.testing.assert_close(p, 0.9 * w / w.sum() + 0.1 * base)
+    assert p[b] > 3 * base[b] and p[c] > base[c] and p[9] < base[9]
+    # a rate does not grow with how often its bin is drawn: ten times the envs and failures in b, same p
+    lib = MotionLibrary(synthetic_clips, robot, sampling=spec)
+    s = lib.sampler
+    torch.testing.assert_close(run(lib, envs_in_b=100, fails_in_b=20), p)
     # the log's view: clip 1 holds the failing bin, so it gets more than its base share (0.5) of the starts
     stats = s.log_stats()
     torch.testing.assert_close(s.clip_probabilities().sum(), torch.tensor(1.0))
-    assert stats["sampling_top_clip_share"] == pytest.approx(float(p[5:].sum()))
+    assert stats["sampling_top_clip_share"] == pytest.approx(float(p[5:].sum()), rel=1e-5)
     assert stats["sampling_top_clip_base_share"] == pytest.approx(0.5) and stats["sampling_top_clip_share"] > 0.5
     assert 0.0 < stats["sampling_entropy"] < 1.0
     ids, frames = lib.sample(EnvRandom(0, 50000).all())
     hit = (s.bin_of(ids, frames) == b).float().mean().item()
     assert abs(hit - p[b].item()) < 0.01
-    # without failures the EMA decays and sampling returns toward the base
-    for _ in range(5000):
-        lib.update_failures(
-            torch.empty(0, dtype=torch.long), torch.empty(0, dtype=torch.long), torch.empty(0, dtype=torch.bool)
-        )
-    assert lib.bin_probabilities()[b] < p[b]
     off = MotionLibrary(
         synthetic_clips, robot, sampling=MotionSamplingSpec(adaptive=AdaptiveSamplingSpec(enabled=False))
     )
