@@ -70,8 +70,10 @@ def load_training_state(run_dir: Path, models: dict[str, Stateful], opt: torch.o
     A name in `optional` that the state does not hold at all (a state written before it was saved) keeps its
     fresh state; `meta["not_restored"]` lists those names (not those that keep nothing, e.g. an env whose
     task has no state). Tensors are read on the CPU and copied into the
-    models' (and optimizer's) devices.
+    models' (and optimizer's) devices. A part whose keys or shapes do not fit is a `UserError` naming it.
     """
+    from hmpzoo.cli.errors import UserError
+
     meta = json.loads((run_dir / META_FILE).read_text())
     tensors = load_file(str(run_dir / STATE_FILE), device="cpu")
     meta["not_restored"] = []
@@ -85,7 +87,12 @@ def load_training_state(run_dir: Path, models: dict[str, Stateful], opt: torch.o
                 raise KeyError(f"{run_dir / STATE_FILE} holds no '{m}.*' tensors")
             meta["not_restored"].append(m)
             continue
-        mod.load_state_dict(sd, strict=True)
+        try:
+            mod.load_state_dict(sd, strict=True)
+        except (KeyError, ValueError, RuntimeError) as e:  # torch's strict load: RuntimeError, several lines
+            reason = str(e).strip("'\"").splitlines()[0]
+            raise UserError(f"{run_dir / STATE_FILE}: its '{m}' state does not fit this run ({reason}); "
+                            "resume with the code and spec that wrote it, or start a new run") from None  # fmt: skip
     load_optimizer(opt, tensors, meta.pop("param_groups"))
     return meta
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from hmpzoo.cli.errors import UserError
 from hmpzoo.train.state import load_training_state, save_training_state, saved_iteration
 
 
@@ -63,3 +64,14 @@ def test_a_part_missing_from_an_older_state(tmp_path: Path) -> None:
     part.state_dict = lambda: {}
     meta = load_training_state(tmp_path, {"actor": model, "env": part}, opt, optional=("env",))
     assert meta["not_restored"] == []
+
+
+def test_a_part_that_does_not_fit_is_one_user_error(tmp_path: Path) -> None:
+    """Another network size (torch's multi-line RuntimeError) is refused in one line that names the part."""
+    model, opt = _model_and_opt(0)
+    save_training_state(tmp_path, {"actor": model}, opt, {"iteration": 3})
+    wider = torch.nn.Linear(4, 3)
+    with pytest.raises(UserError) as e:
+        load_training_state(tmp_path, {"actor": wider}, torch.optim.Adam(wider.parameters()))
+    msg = str(e.value)
+    assert "its 'actor' state does not fit this run" in msg and "\n" not in msg
