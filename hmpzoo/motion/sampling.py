@@ -128,24 +128,21 @@ class BinSampler:
             bins = self.bin_of(clip_ids, frames)[failed.bool()]
             self.fail_ema.index_add_(0, bins, torch.full_like(bins, self.spec.alpha, dtype=self.fail_ema.dtype))
 
-    def entropy(self) -> float:
-        """Entropy (nats) of the bin distribution: log(B) when uniform; lower when focused on failures."""
-        p = self.probabilities().clamp_min(1e-12)
-        return float(-(p * p.log()).sum())
-
     def clip_probabilities(self, bin_probabilities: Tensor | None = None) -> Tensor:
         """(C,) the share of starts each clip gets (its bins' probabilities summed; default: the current ones)."""
         p = self.probabilities() if bin_probabilities is None else bin_probabilities
         return torch.zeros(len(self.clip_num_bins), device=p.device, dtype=p.dtype).index_add_(0, self.bin_clip, p)
 
     def log_stats(self) -> dict[str, float]:
-        """For the training log: the bin distribution's entropy relative to log(B) (1: uniform), and the share of
-        starts of the clip that gets most of them now, beside its base share (how far adaptive sampling has
-        moved the starts)."""
-        now, base = self.clip_probabilities(), self.clip_probabilities(self.base)
+        """For the training log: the entropy of the bin distribution relative to log(B) (1: uniform; lower when
+        focused on failures), and the share of starts of the clip that gets most of them now, beside its base
+        share (how far adaptive sampling has moved the starts)."""
+        p = self.probabilities()
+        now, base = self.clip_probabilities(p), self.clip_probabilities(self.base)
         top = int(now.argmax())
+        entropy = float(-(p * p.clamp_min(1e-12).log()).sum())
         return {
-            "sampling_entropy": self.entropy() / math.log(self.num_bins) if self.num_bins > 1 else 1.0,
+            "sampling_entropy": entropy / math.log(self.num_bins) if self.num_bins > 1 else 1.0,
             "sampling_top_clip_share": float(now[top]),
             "sampling_top_clip_base_share": float(base[top]),
         }
