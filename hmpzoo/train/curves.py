@@ -30,14 +30,17 @@ def devices(path: Path) -> list[str]:
 
 
 def plot_training_log(log_csv: Path, png: Path, title: str = "") -> Path:
-    """Four panels against the iteration: reward per step (mean over the rollout), episode length, reward terms,
-    env steps/s. The title ends with the cards of the log's `device` column."""
+    """Six panels against the iteration: reward per step (mean over the rollout), episode length, reward terms,
+    env steps/s, the policy's action std, and the tracking task's start sampling (normalised entropy of the bin
+    distribution, the most-drawn clip's share of starts and its base share) or, for other tasks, the curriculum
+    level. The title ends with the cards of the log's `device` column."""
     c = read_log(log_csv)
     it = c["iteration"]
-    fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True, layout="constrained")
+    missing = [math.nan] * len(it)
+    fig, ax = plt.subplots(3, 2, figsize=(11, 10), sharex=True, layout="constrained")
     ax[0, 0].plot(it, c.get("rollout_reward", c["reward"]))
     ax[0, 0].set_ylabel("mean reward / step")
-    ax[0, 1].plot(it, c.get("episode_length_s", [math.nan] * len(it)))
+    ax[0, 1].plot(it, c.get("episode_length_s", missing))
     ax[0, 1].set_ylabel("episode length (s)")
     for name in sorted(k for k in c if k.startswith("r_")):
         ax[1, 0].plot(it, c[name], label=name[2:], lw=1)
@@ -45,6 +48,17 @@ def plot_training_log(log_csv: Path, png: Path, title: str = "") -> Path:
     ax[1, 0].legend(fontsize=7, ncol=2)
     ax[1, 1].plot(it, c["steps_per_s"])
     ax[1, 1].set_ylabel("env steps / s")
+    ax[2, 0].plot(it, c.get("action_std", missing))
+    ax[2, 0].set_ylabel("action std (mean over joints)")
+    if "sampling_entropy" in c:
+        for name, label in (("sampling_entropy", "entropy / log(bins)"), ("sampling_top_clip_share", "top clip"),
+                            ("sampling_top_clip_base_share", "top clip, base")):  # fmt: skip
+            ax[2, 1].plot(it, c.get(name, missing), label=label, lw=1)
+        ax[2, 1].set_ylabel("start sampling")
+        ax[2, 1].legend(fontsize=7)
+    else:
+        ax[2, 1].plot(it, c.get("curriculum_level", missing))
+        ax[2, 1].set_ylabel("curriculum level")
     return _finish(fig, ax, "PPO iteration", log_csv, png, title)
 
 
@@ -75,7 +89,7 @@ def plot_distill_log(log_csv: Path, png: Path, title: str = "") -> Path:
 
 def _finish(fig, ax, xlabel: str, log_csv: Path, png: Path, title: str) -> Path:
     """Label the bottom row's x axes, title the figure (its title or the run folder, then the log's cards), save."""
-    for a in ax[1]:
+    for a in ax[-1]:
         a.set_xlabel(xlabel)
     cards = devices(log_csv)
     fig.suptitle(" · ".join([title or log_csv.parent.name, *([", ".join(cards)] if cards else [])]))

@@ -21,6 +21,19 @@ def test_curves_from_a_log_with_two_cards(tmp_path: Path) -> None:
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_curves_of_a_log_whose_sampling_columns_start_at_a_resume(tmp_path: Path) -> None:
+    """Rows written before the start-sampling columns existed leave them empty (`_CsvLog` widens the header)."""
+    log = tmp_path / "train_log.csv"
+    rows = ["iteration,steps_per_s,reward,action_std,device,sampling_entropy,sampling_top_clip_share,"
+            "sampling_top_clip_base_share"]  # fmt: skip
+    rows += [f"{i},1000,0.1,0.5,cpu,,," for i in range(3)] + [f"{i},1000,0.1,0.5,cpu,0.8,0.3,0.26" for i in (3, 4)]
+    log.write_text("\n".join(rows) + "\n")
+    cols = read_log(log)
+    assert math.isnan(cols["sampling_entropy"][0]) and cols["sampling_top_clip_share"][3] == 0.3
+    png = plot_training_log(log, tmp_path / "curves.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_distillation_curves_from_a_log_with_inactive_stages(tmp_path: Path) -> None:
     log = tmp_path / "distill_log.csv"
     stages = [f"perplexity_{m}" for m in (1, 2)] + [f"usage_{m}" for m in (1, 2)]
