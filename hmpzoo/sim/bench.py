@@ -70,7 +70,9 @@ class BenchResult:
 
 
 def machine_info(device: str) -> dict:
-    """CPU model, cores, GPU name (CUDA devices), versions and the UTC time."""
+    """CPU model, cores, GPU name (CUDA devices), versions, the UTC time and the hmpzoo commit measured
+    (`git_commit`, `git_dirty` from `hmpzoo.eval.results.git_state`: HMPZOO_GIT_COMMIT in an unpacked archive)."""
+    from hmpzoo.eval.results import git_state
     from hmpzoo.sim.mujoco_backend import available_cores
 
     info = {
@@ -86,6 +88,7 @@ def machine_info(device: str) -> dict:
             info[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
             info[pkg] = None
+    info["git_commit"], info["git_dirty"] = git_state()
     return info
 
 

@@ -28,6 +28,13 @@ def test_bench_mujoco_json_has_rates_and_machine():
     assert out["machine"]["mujoco"] == "4.0.1" and out["machine"]["cores"] >= 1 and out["machine"]["cpu"]
 
 
+def test_bench_json_names_the_commit_of_an_unpacked_archive(monkeypatch):
+    """Code from `git archive` (the GPU machine) has no .git: the commit comes from HMPZOO_GIT_COMMIT."""
+    monkeypatch.setenv("HMPZOO_GIT_COMMIT", "ab" * 20)
+    out = _bench("--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--rounds", "1", "--threads", "1")
+    assert out["machine"]["git_commit"] == "ab" * 20 and out["machine"]["git_dirty"] is False
+
+
 def test_bench_table_output():
     res = runner.invoke(app, ["sim", "bench", "-n", "2", "-s", "2", "--rounds", "1"])
     assert res.exit_code == 0, res.output
