@@ -23,7 +23,8 @@ def train_cmd(
     """Train a policy from a spec; the run folder holds the training state, a CSV log and the spec."""
     from hmpzoo import distributed
     from hmpzoo.specs.loader import load_spec, read_spec
-    from hmpzoo.train.curves import CURVES_FILE
+    from hmpzoo.train.curves import CURVES_FILE, EVAL_CURVES_FILE, plot_eval_log
+    from hmpzoo.train.evaluation import EVAL_LOG
 
     kind = read_spec(spec_file, set_)[0].get("kind", "train")
     if kind == "distill":  # phase 2: the HMP distilled from an expert
@@ -48,6 +49,8 @@ def train_cmd(
         )
         if (s.run_dir / LOG_FILE).is_file():  # a chunk that ran no iteration wrote no log
             Console(stderr=True).print(f"curves: {plot(s.run_dir / LOG_FILE, s.run_dir / CURVES_FILE)}")
+        if (s.run_dir / EVAL_LOG).is_file():  # `evaluation:` in the spec
+            Console(stderr=True).print(f"evaluations: {plot_eval_log(s.run_dir / EVAL_LOG, s.run_dir / EVAL_CURVES_FILE)}")
         if s.warmup_steps:
             Console(stderr=True).print(f"resumed after a warm-up of {s.warmup_steps} env steps (no learning)")
         if s.not_restored:

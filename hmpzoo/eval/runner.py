@@ -32,7 +32,7 @@ from hmpzoo.eval.report import write_report
 from hmpzoo.eval.results import Result, Table, collect_provenance, make_result, write_result
 from hmpzoo.sim import make_sim
 from hmpzoo.specs.run import RunSpec
-from hmpzoo.train.ppo import device_name
+from hmpzoo.utils.devices import device_name
 
 Rollout = Callable[..., dict[str, Table]]
 ROLLOUTS: dict[str, Rollout] = {

@@ -74,6 +74,13 @@ TaskSpec = Annotated[
 PHASE3_TASKS = ("velocity", "navigation", "recovery")
 
 
+class TrainEvalSpec(Spec):
+    """Score the run's saved policy on a protocol every `interval` iterations (`hmpzoo.train.evaluation`)."""
+
+    protocol: str = Field(..., description="a protocol name (specs/protocols/NAME.yaml) or a path")
+    interval: PositiveInt = Field(..., description="iterations between evaluations; the policy is saved at each")
+
+
 class TrainSpec(RunSpec):
     """A PPO training run: the expert on tracking, or a code / joint-space policy on a phase-3 task."""
 
@@ -85,6 +92,7 @@ class TrainSpec(RunSpec):
     save_interval: PositiveInt = Field(100, description="iterations between saves of the training state")
     out_dir: Path = Field(Path("runs"), description="runs are written to out_dir/name")
     resume_warmup_s: ResumeWarmupS = None
+    evaluation: TrainEvalSpec | None = Field(None, description="a protocol scored during training (None: none)")
 
     @model_validator(mode="after")
     def _task_fits_policy(self) -> TrainSpec:

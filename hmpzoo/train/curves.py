@@ -1,5 +1,6 @@
 """Training curves as PNG, from a run's CSV log: PPO (reward, episode length, reward terms, throughput) or
-distillation (losses, latent norms, per-stage perplexity and code usage)."""
+distillation (losses, latent norms, per-stage perplexity and code usage); and the evaluations during training
+(`eval_log.csv`: each metric with its 95% CI against the iteration)."""
 
 from __future__ import annotations
 
@@ -87,6 +88,28 @@ def plot_distill_log(log_csv: Path, png: Path, title: str = "") -> Path:
     return _finish(fig, ax, "distillation iteration", log_csv, png, title)
 
 
+def plot_eval_log(log_csv: Path, png: Path, title: str = "") -> Path:
+    """One panel per metric of `eval_log.csv` (`hmpzoo.train.evaluation`): its value and 95% CI band against the
+    iteration. The title names the protocol(s)."""
+    c = read_log(log_csv)
+    it = c["iteration"]
+    names = [k for k in c if k not in ("iteration", "eval_s") and not k.endswith(("_ci_low", "_ci_high"))]
+    cols = min(3, max(len(names), 1))
+    rows = max(math.ceil(len(names) / cols), 1)
+    fig, ax = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), sharex=True, layout="constrained",
+                           squeeze=False)  # fmt: skip
+    for a, name in zip(ax.flat, names, strict=False):
+        a.plot(it, c[name], marker="o", ms=3)
+        if f"{name}_ci_low" in c:
+            a.fill_between(it, c[f"{name}_ci_low"], c[f"{name}_ci_high"], alpha=0.25, lw=0)
+        a.set_ylabel(name)
+    for a in list(ax.flat)[len(names) :]:
+        a.axis("off")
+    with open(log_csv, newline="") as f:
+        protocols = list(dict.fromkeys(r["protocol"] for r in csv.DictReader(f) if r.get("protocol")))
+    return _finish(fig, ax, "PPO iteration", log_csv, png, " · ".join([title or log_csv.parent.name, *protocols]))
+
+
 def _finish(fig, ax, xlabel: str, log_csv: Path, png: Path, title: str) -> Path:
     """Label the bottom row's x axes, title the figure (its title or the run folder, then the log's cards), save."""
     for a in ax[-1]:
@@ -97,3 +120,4 @@ def _finish(fig, ax, xlabel: str, log_csv: Path, png: Path, title: str) -> Path:
 
 
 CURVES_FILE = "train_curves.png"  # beside the log in a run folder
+EVAL_CURVES_FILE = "eval_curves.png"  # beside eval_log.csv

@@ -54,8 +54,9 @@ from hmpzoo.sim import make_sim
 from hmpzoo.tasks.tracking import TrackingTask
 from hmpzoo.train.distill_config import DistillSpec
 from hmpzoo.train.distill_loss import distill_loss_from_output, magnitude_weight
-from hmpzoo.train.ppo import ChunkSummary, _CsvLog, _progress, code_state, device_name, warm_up
+from hmpzoo.train.ppo import ChunkSummary, _CsvLog, _progress, code_state, warm_up
 from hmpzoo.train.state import has_training_state, load_training_state, save_training_state, saved_iteration
+from hmpzoo.utils.devices import device_name
 from hmpzoo.utils.files import atomic_write_bytes
 from hmpzoo.zoo.checkpoint import CONFIG_NAME, WEIGHTS_NAME
 from hmpzoo.zoo.refs import checkpoint_hashes, resolve

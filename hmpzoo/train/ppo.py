@@ -23,7 +23,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
-import platform
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -39,11 +38,14 @@ from hmpzoo import distributed
 from hmpzoo.envs.build import build_env
 from hmpzoo.envs.env import LocomotionEnv
 from hmpzoo.envs.hmp_action import HMPAction
+from hmpzoo.eval.protocol import load_protocol
 from hmpzoo.models.code_policy import CodePolicy, actor_config
 from hmpzoo.models.expert import ExpertPolicy, deployment_contract
 from hmpzoo.models.joint_policy import JointPolicy
 from hmpzoo.train.config import TrainSpec
+from hmpzoo.train.evaluation import EVAL_LOG, evaluate_saved_policy
 from hmpzoo.train.state import has_training_state, load_training_state, save_training_state, saved_iteration
+from hmpzoo.utils.devices import device_name
 
 LOG_FILE, POLICY_DIR = "train_log.csv", "policy"
 
@@ -98,12 +100,6 @@ class ChunkSummary:
     state_sha256: str | None = None  # of this rank's trained models (`distributed.state_sha256`), same on all ranks
     not_restored: tuple[str, ...] = ()  # parts a resumed state lacked (written before they were saved): fresh
     warmup_steps: int = 0  # env steps of the resume warm-up (`warm_up`)
-
-
-def device_name(device: torch.device) -> str:
-    if device.type == "cuda":
-        return torch.cuda.get_device_name(device)
-    return f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
 
 
 @dataclass
@@ -189,6 +185,8 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     world, main = distributed.world_size(), distributed.is_main()
     distributed.shard_num_envs(spec.sim.num_envs)  # before anything is written
     start_it = saved_iteration(run_dir) if resume else 0
+    # an unknown protocol stops the run before it starts
+    protocol = load_protocol(spec.evaluation.protocol) if spec.evaluation is not None else None
     chunk = spec.model_copy(update={"seed": spec.seed + start_it})  # each chunk draws fresh random streams
     torch.manual_seed(distributed.rank_seed(chunk.seed))
     env, alg, cfg = build(chunk)  # before anything is written: a spec that cannot run leaves no folder
@@ -216,9 +214,10 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     set_curriculum = getattr(env.task, "set_curriculum", None)
     t0, it, total_steps = time.monotonic(), start_it, 0
     log = _CsvLog(run_dir / LOG_FILE) if main else None
+    eval_log = _CsvLog(run_dir / EVAL_LOG) if main and protocol is not None else None
     env.desynchronize_timeouts()
     alg.train_mode()
-    warmup = 0
+    warmup, saving = 0, True  # saving: the state on disk is this iteration's
     if start_it > 0 and it < end_it:
         if set_curriculum is not None:
             set_curriculum(start_it)  # the warm-up's episodes at the level the run had reached
@@ -233,14 +232,20 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
             obs = r.obs
             it += 1
             total_steps += steps
+            evaluate = protocol is not None and it % spec.evaluation.interval == 0
+            saving = it % spec.save_interval == 0 or it == end_it or evaluate
             if main:
                 row = _row(it, r, steps, alg, env)
                 log.write(row)
                 info = f"reward/step {row['reward']:.4f}  episode {row['episode_length_s']:.1f} s"
                 progress.update(task, completed=it, info=f"{info}  {row['steps_per_s']:,.0f} steps/s")
-                if it % spec.save_interval == 0 or it == end_it:
+                if saving:
                     _save(run_dir, alg, it, env, spec)
-    if main and it % spec.save_interval != 0 and it != end_it:
+            if evaluate:
+                distributed.barrier()  # every rank scores the policy rank 0 has just saved
+                if (eval_row := evaluate_saved_policy(run_dir, run_dir / POLICY_DIR, it, protocol, spec)) is not None:
+                    eval_log.write(eval_row)
+    if main and not saving:
         _save(run_dir, alg, it, env, spec)
     wall = time.monotonic() - t0
     digest = distributed.state_sha256({"actor": alg.actor, "critic": alg.critic})

@@ -19,3 +19,6 @@ algorithm:
   learning_rate: 1.0e-3
 iterations: 30000
 save_interval: 100
+# the paper-size tracking fidelity (1,024 rollouts x 30 s) of the policy saved every 500 iterations:
+# eval_log.csv and eval_curves.png in the run folder show when the expert has flattened (~25 s an H100 evaluation)
+evaluation: {protocol: tracking_fidelity, interval: 500}

@@ -43,7 +43,7 @@ from hmpzoo.sim.bench import machine_info
 from hmpzoo.specs.loader import load_spec
 from hmpzoo.train.distill import Rollout, learn, make_optimizer
 from hmpzoo.train.distill_config import DistillSpec
-from hmpzoo.train.ppo import device_name
+from hmpzoo.utils.devices import device_name
 
 ROOT = Path(__file__).resolve().parents[2]
 DEVICE = torch.device(os.environ.get("HMPZOO_BENCH_DEVICE", "cpu"))

@@ -58,7 +58,7 @@ from hmpzoo.sim.bench import machine_info, run_bench
 from hmpzoo.sim.config import SimSpec
 from hmpzoo.specs.loader import load_spec
 from hmpzoo.specs.run import RunSpec
-from hmpzoo.train.ppo import device_name
+from hmpzoo.utils.devices import device_name
 
 ROOT = Path(__file__).resolve().parents[2]
 DEVICE = os.environ.get("HMPZOO_BENCH_DEVICE", "cpu")

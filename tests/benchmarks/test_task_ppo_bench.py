@@ -40,7 +40,8 @@ from hmpzoo.models.hmp import HMP
 from hmpzoo.sim.bench import machine_info
 from hmpzoo.specs.loader import load_spec
 from hmpzoo.train.config import TrainSpec
-from hmpzoo.train.ppo import build, device_name, ppo_iteration
+from hmpzoo.train.ppo import build, ppo_iteration
+from hmpzoo.utils.devices import device_name
 
 ROOT = Path(__file__).resolve().parents[2]
 ENVS = int(os.environ.get("HMPZOO_BENCH_ENVS", "16"))

@@ -93,3 +93,50 @@ def test_warm_up_steps_the_envs_and_stores_nothing(tmp_path: Path) -> None:
     assert not torch.equal(env.sim.qpos, before) and (env.episode_length_buf > 0).any()
     assert warm_up(env, lambda o: alg.actor(o, stochastic_output=True), None) == 10  # one 0.2 s episode
     env.sim.close()
+
+
+def _tiny_fidelity(tmp_path: Path) -> Path:
+    p = tmp_path / "fidelity_tiny.yaml"
+    p.write_text(f"extends: {ROOT / 'specs/protocols/tracking_fidelity.yaml'}\nname: fidelity_tiny\nnum_envs: 4\n"
+                 "duration_s: 1.0\nbootstrap: {n_resamples: 200}\ntracking_fidelity:\n"
+                 "  motion_set: motions/synthetic_tiny.yaml\n")  # fmt: skip
+    return p
+
+
+def test_evaluation_during_training_scores_each_saved_policy(tmp_path: Path) -> None:
+    """`evaluation:` scores the policy saved at every `interval` iterations, as `hmpzoo eval` scores that folder."""
+    from hmpzoo.eval.protocol import load_protocol
+    from hmpzoo.eval.results import read_result
+    from hmpzoo.eval.runner import run_protocol
+    from hmpzoo.train.curves import plot_eval_log
+    from hmpzoo.train.evaluation import EVAL_LOG, EVALS_DIR
+    from hmpzoo.zoo.refs import checkpoint_hashes
+
+    proto = _tiny_fidelity(tmp_path)
+    spec = _spec(tmp_path, 4).model_copy(update={"save_interval": 3})  # evaluations at 2 and 4 save there too
+    spec = spec.model_validate({**spec.model_dump(), "evaluation": {"protocol": str(proto), "interval": 2}})
+    s = train(spec, quiet=True)
+    with open(s.run_dir / EVAL_LOG, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["iteration"]) for r in rows] == [2, 4] and {r["protocol"] for r in rows} == {"fidelity_tiny"}
+    for r in rows:
+        assert float(r["body_pos_error_ci_low"]) <= float(r["body_pos_error"]) <= float(r["body_pos_error_ci_high"])
+    results = [read_result(s.run_dir / EVALS_DIR / "fidelity_tiny" / f"it{i:06d}" / "result.json") for i in (2, 4)]
+    shas = [r.provenance.checkpoints["policy/model.safetensors"] for r in results]
+    assert shas[1] == checkpoint_hashes(s.run_dir / "policy")["model.safetensors"] != shas[0]  # each its own policy
+    # the last evaluation is what `hmpzoo eval` gives for the run's final policy folder
+    again = run_protocol(load_protocol(proto), str(s.run_dir / "policy"), spec)
+    assert [a.value for a in again.aggregates] == [a.value for a in results[1].aggregates]
+    assert float(rows[1]["body_pos_error"]) == pytest.approx(results[1].aggregates[0].value, rel=1e-5)
+    png = plot_eval_log(s.run_dir / EVAL_LOG, tmp_path / "eval_curves.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_an_unknown_evaluation_protocol_stops_the_run_before_it_starts(tmp_path: Path) -> None:
+    from hmpzoo.specs.loader import SpecError
+
+    spec = _spec(tmp_path, 2)
+    spec = spec.model_validate({**spec.model_dump(), "evaluation": {"protocol": "no_such_protocol", "interval": 1}})
+    with pytest.raises(SpecError, match="unknown protocol 'no_such_protocol'"):
+        train(spec, quiet=True)
+    assert not (tmp_path / spec.name).exists()
