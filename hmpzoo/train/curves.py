@@ -89,25 +89,31 @@ def plot_distill_log(log_csv: Path, png: Path, title: str = "") -> Path:
 
 
 def plot_eval_log(log_csv: Path, png: Path, title: str = "") -> Path:
-    """One panel per metric of `eval_log.csv` (`hmpzoo.train.evaluation`): its value and 95% CI band against the
-    iteration. The title names the protocol(s)."""
+    """One panel per metric of `eval_log.csv` (`hmpzoo.train.evaluation`): its value and 95% CI (error bars) against the
+    iteration, a line per protocol (a run whose `evaluation:` changed protocol keeps the two apart)."""
     c = read_log(log_csv)
-    it = c["iteration"]
+    with open(log_csv, newline="") as f:
+        protocol = [r.get("protocol") or "" for r in csv.DictReader(f)]
     names = [k for k in c if k not in ("iteration", "eval_s") and not k.endswith(("_ci_low", "_ci_high"))]
     cols = min(3, max(len(names), 1))
     rows = max(math.ceil(len(names) / cols), 1)
     fig, ax = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), sharex=True, layout="constrained",
                            squeeze=False)  # fmt: skip
+    groups = {p: [i for i, q in enumerate(protocol) if q == p] for p in dict.fromkeys(protocol)}
     for a, name in zip(ax.flat, names, strict=False):
-        a.plot(it, c[name], marker="o", ms=3)
-        if f"{name}_ci_low" in c:
-            a.fill_between(it, c[f"{name}_ci_low"], c[f"{name}_ci_high"], alpha=0.25, lw=0)
+        for p, idx in groups.items():
+            x, y = [c["iteration"][i] for i in idx], [c[name][i] for i in idx]
+            err = None
+            if f"{name}_ci_low" in c:  # the CI as error bars: evaluations are sparse, often a single point
+                err = [[y[j] - c[f"{name}_ci_low"][i] for j, i in enumerate(idx)],
+                       [c[f"{name}_ci_high"][i] - y[j] for j, i in enumerate(idx)]]  # fmt: skip
+            a.errorbar(x, y, yerr=err, marker="o", ms=3, capsize=3, label=p)
         a.set_ylabel(name)
+    if len(groups) > 1:
+        ax.flat[0].legend(fontsize=7)
     for a in list(ax.flat)[len(names) :]:
         a.axis("off")
-    with open(log_csv, newline="") as f:
-        protocols = list(dict.fromkeys(r["protocol"] for r in csv.DictReader(f) if r.get("protocol")))
-    return _finish(fig, ax, "PPO iteration", log_csv, png, " · ".join([title or log_csv.parent.name, *protocols]))
+    return _finish(fig, ax, "PPO iteration", log_csv, png, " · ".join([title or log_csv.parent.name, *groups]))
 
 
 def _finish(fig, ax, xlabel: str, log_csv: Path, png: Path, title: str) -> Path:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from hmpzoo.train.curves import devices, plot_distill_log, plot_training_log, read_log
+from hmpzoo.train.curves import devices, plot_distill_log, plot_eval_log, plot_training_log, read_log
 
 
 def test_curves_from_a_log_with_two_cards(tmp_path: Path) -> None:
@@ -45,4 +45,16 @@ def test_distillation_curves_from_a_log_with_inactive_stages(tmp_path: Path) -> 
     log.write_text("\n".join(rows) + "\n")
     assert math.isnan(read_log(log)["perplexity_2"][1])
     png = plot_distill_log(log, tmp_path / "curves.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_evaluation_curves_keep_protocols_apart(tmp_path: Path) -> None:
+    """`eval_log.csv`: metrics with CIs and one without; a run whose evaluation changed protocol part-way."""
+
+    log = tmp_path / "eval_log.csv"
+    rows = ["iteration,protocol,err,err_ci_low,err_ci_high,rate,eval_s"]
+    rows += ["500,p64,80,75,85,0.4,3", "1000,p64,70,66,74,0.3,3", "1500,p1024,65,64,66,0.2,24"]
+    log.write_text("\n".join(rows) + "\n")
+    assert "protocol" not in read_log(log)  # a text column
+    png = plot_eval_log(log, tmp_path / "eval_curves.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
