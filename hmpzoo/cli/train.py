@@ -50,7 +50,8 @@ def train_cmd(
         if (s.run_dir / LOG_FILE).is_file():  # a chunk that ran no iteration wrote no log
             Console(stderr=True).print(f"curves: {plot(s.run_dir / LOG_FILE, s.run_dir / CURVES_FILE)}")
         if (s.run_dir / EVAL_LOG).is_file():  # `evaluation:` in the spec
-            Console(stderr=True).print(f"evaluations: {plot_eval_log(s.run_dir / EVAL_LOG, s.run_dir / EVAL_CURVES_FILE)}")
+            png = plot_eval_log(s.run_dir / EVAL_LOG, s.run_dir / EVAL_CURVES_FILE)
+            Console(stderr=True).print(f"evaluations: {png}")
         if s.warmup_steps:
             Console(stderr=True).print(f"resumed after a warm-up of {s.warmup_steps} env steps (no learning)")
         if s.not_restored:

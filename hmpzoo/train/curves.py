@@ -113,7 +113,7 @@ def plot_eval_log(log_csv: Path, png: Path, title: str = "") -> Path:
         ax.flat[0].legend(fontsize=7)
     for a in list(ax.flat)[len(names) :]:
         a.axis("off")
-    return _finish(fig, ax, "PPO iteration", log_csv, png, " · ".join([title or log_csv.parent.name, *groups]))
+    return _finish(fig, ax, "training iteration", log_csv, png, " · ".join([title or log_csv.parent.name, *groups]))
 
 
 def _finish(fig, ax, xlabel: str, log_csv: Path, png: Path, title: str) -> Path:

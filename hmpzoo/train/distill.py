@@ -45,6 +45,7 @@ from torch import Tensor
 from hmpzoo import distributed
 from hmpzoo.cli.errors import UserError
 from hmpzoo.envs.env import LocomotionEnv
+from hmpzoo.eval.protocol import load_protocol
 from hmpzoo.models.expert import ExpertPolicy
 from hmpzoo.models.hmp import HMP
 from hmpzoo.models.normalizer import RunningNorm
@@ -54,6 +55,7 @@ from hmpzoo.sim import make_sim
 from hmpzoo.tasks.tracking import TrackingTask
 from hmpzoo.train.distill_config import DistillSpec
 from hmpzoo.train.distill_loss import distill_loss_from_output, magnitude_weight
+from hmpzoo.train.evaluation import EVAL_LOG, evaluate_saved_policy
 from hmpzoo.train.ppo import ChunkSummary, _CsvLog, _progress, code_state, warm_up
 from hmpzoo.train.state import has_training_state, load_training_state, save_training_state, saved_iteration
 from hmpzoo.utils.devices import device_name
@@ -221,6 +223,7 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
         each = f" ({local_envs} on each of {world} ranks)" if world > 1 else ""
         raise UserError(f"minibatches ({spec.minibatches}) must not exceed sim.num_envs ({spec.sim.num_envs}){each}")
     expert_folder = resolve(spec.expert)  # before anything is built or written
+    protocol = load_protocol(spec.evaluation.protocol) if spec.evaluation is not None else None
     start_it = saved_iteration(run_dir) if resume else 0
     chunk = spec.model_copy(update={"seed": spec.seed + start_it})  # each chunk draws fresh random streams
     torch.manual_seed(distributed.rank_seed(chunk.seed))
@@ -250,6 +253,7 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
     steps = spec.rollout_steps * env.num_envs * world  # all ranks' env steps an iteration
     t0, it, saved = time.monotonic(), start_it, start_it
     log = _CsvLog(run_dir / LOG_FILE) if main else None
+    eval_log = _CsvLog(run_dir / EVAL_LOG) if main and protocol is not None else None
     warmup = 0
     if start_it > 0 and it < end_it:
         warmup = warm_up(env, lambda o: expert(o["proprio"], o["history"], o["command"]), spec.resume_warmup_s)
@@ -262,19 +266,23 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
             stats = learn(hmp, opt, batch, it, spec)
             tu = time.monotonic()
             it += 1
+            evaluate = protocol is not None and it % spec.evaluation.interval == 0
             lengths = [float(d["Episode/length_s"]) for d in episode_logs if "Episode/length_s" in d]
             lengths = [x for rank_lengths in (distributed.gather_objects(lengths) or []) for x in rank_lengths]
-            if not main:
-                continue
-            row = {"iteration": it, "collect_s": round(tl - tc, 4), "learn_s": round(tu - tl, 4),
-                   "steps_per_s": round(steps / max(tu - tc, 1e-9), 1), **stats,
-                   "episode_length_s": sum(lengths) / len(lengths) if lengths else float("nan"),
-                   "device": device_name(device)}  # fmt: skip
-            log.write(row)
-            progress.update(bar, completed=it, info=_info(row, spec.hmp.rvq.stages))
-            if it % spec.save_interval == 0 or it == end_it:
-                _save(run_dir, hmp, opt, it, env, spec, expert_sha)
-                saved = it
+            if main:
+                row = {"iteration": it, "collect_s": round(tl - tc, 4), "learn_s": round(tu - tl, 4),
+                       "steps_per_s": round(steps / max(tu - tc, 1e-9), 1), **stats,
+                       "episode_length_s": sum(lengths) / len(lengths) if lengths else float("nan"),
+                       "device": device_name(device)}  # fmt: skip
+                log.write(row)
+                progress.update(bar, completed=it, info=_info(row, spec.hmp.rvq.stages))
+                if it % spec.save_interval == 0 or it == end_it or evaluate:
+                    _save(run_dir, hmp, opt, it, env, spec, expert_sha)
+                    saved = it
+            if evaluate:  # the HMP just saved (reference encoder + decoder), every rank its shard
+                distributed.barrier()
+                if (eval_row := evaluate_saved_policy(run_dir, run_dir / HMP_DIR, it, protocol, spec)) is not None:
+                    eval_log.write(eval_row)
     if main and saved != it:
         _save(run_dir, hmp, opt, it, env, spec, expert_sha)
     wall = time.monotonic() - t0

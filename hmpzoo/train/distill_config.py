@@ -20,7 +20,7 @@ from hmpzoo.models.config import HMPSpec
 from hmpzoo.specs.base import Spec
 from hmpzoo.specs.run import RunSpec
 from hmpzoo.tasks.config import TrackingTaskSpec
-from hmpzoo.train.config import ResumeWarmupS
+from hmpzoo.train.config import ResumeWarmupS, TrainEvalSpec
 
 
 class DistillLossSpec(Spec):
@@ -56,3 +56,6 @@ class DistillSpec(RunSpec):
     )
     out_dir: Path = Field(Path("runs"), description="runs are written to out_dir/name")
     resume_warmup_s: ResumeWarmupS = None
+    evaluation: TrainEvalSpec | None = Field(
+        None, description="a protocol scored on the saved HMP (run_dir/hmp, with the expert beside it) during training"
+    )

@@ -12,3 +12,4 @@ algorithm:
   num_steps_per_env: 24
 iterations: 10
 save_interval: 5
+evaluation: null  # the expert spec's paper-size evaluation is not a smoke run's

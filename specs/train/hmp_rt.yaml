@@ -41,3 +41,6 @@ max_grad_norm: 1.0
 iterations: 6000
 save_interval: 100
 converged_window: 500
+# the saved HMP (reference encoder + decoder) on the paper-size tracking_fidelity every 1,000 iterations:
+# eval_log.csv and eval_curves.png; compare with the expert's row (specs/eval/distill_fidelity.yaml at the end)
+evaluation: {protocol: tracking_fidelity, interval: 1000}

@@ -16,3 +16,4 @@ minibatches: 2
 iterations: 20
 save_interval: 10
 converged_window: 10
+evaluation: null  # hmp_rt's paper-size evaluation is not a smoke run's

@@ -138,3 +138,32 @@ def test_cli_train_runs_a_distill_spec(tmp_path: Path, expert: Path, capsys) -> 
     assert run_guarded(app, [*argv, "--resume"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and "nope" in err, err
+
+
+def test_evaluation_during_distillation_scores_the_saved_hmp(tmp_path: Path, expert: Path, capsys) -> None:
+    """`evaluation:` in a distill spec scores run_dir/hmp (reference encoder + decoder, the expert beside it)."""
+    from hmpzoo.cli.app import app
+    from hmpzoo.cli.errors import run_guarded
+    from hmpzoo.eval.protocol import load_protocol
+    from hmpzoo.eval.results import read_result
+    from hmpzoo.eval.runner import run_protocol
+
+    proto = tmp_path / "fidelity_tiny.yaml"
+    proto.write_text(f"extends: {ROOT / 'specs/protocols/tracking_fidelity.yaml'}\nname: fidelity_tiny\n"
+                     "num_envs: 4\nduration_s: 1.0\nbootstrap: {n_resamples: 200}\n"
+                     "tracking_fidelity: {motion_set: motions/synthetic_tiny.yaml}\n")  # fmt: skip
+    argv = ["train", str(ROOT / "specs/train/hmp_smoke_cpu.yaml"), "--set", f"out_dir={tmp_path}",
+            "--set", f"expert={expert}", "--set", "sim.threads=1", "--set", f"task.motions={MOTIONS}",
+            "--set", f"evaluation={{protocol: {proto}, interval: 2}}", "--iterations", "2", "--quiet"]  # fmt: skip
+    assert run_guarded(app, argv) == 0, capsys.readouterr().err
+    run = tmp_path / "hmp_smoke_cpu"
+    with open(run / "eval_log.csv", newline="") as f:
+        (row,) = list(csv.DictReader(f))
+    assert row["iteration"] == "2" and (run / "eval_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    result = read_result(run / "evals/fidelity_tiny/it000002/result.json")
+    assert result.provenance.checkpoints == {
+        "hmp/model.safetensors": checkpoint_hashes(run / HMP_DIR)["model.safetensors"]
+    }
+    spec = _spec(tmp_path, expert)
+    again = run_protocol(load_protocol(proto), str(run / HMP_DIR), spec)
+    assert [a.value for a in again.aggregates] == [a.value for a in result.aggregates]

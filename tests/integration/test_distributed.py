@@ -265,11 +265,22 @@ def test_cli_train_under_torchrun(tmp_path: Path) -> None:
     assert bad.returncode != 0
     assert "error: num_envs 15 cannot be split across 2 ranks: choose a multiple of 2 (e.g. 14)" in bad.stderr
     assert not (tmp_path / "expert_smoke_cpu").exists()  # refused before anything was written
-    ok = _torchrun(*common, "--set", "sim.num_envs=4")
+    # with an evaluation during training: every rank runs its shard of the protocol, rank 0 writes the result
+    proto = tmp_path / "fidelity_tiny.yaml"
+    proto.write_text(f"extends: {ROOT / 'specs/protocols/tracking_fidelity.yaml'}\nname: fidelity_tiny\n"
+                     "num_envs: 4\nduration_s: 1.0\nbootstrap: {n_resamples: 200}\n"
+                     "tracking_fidelity: {motion_set: motions/synthetic_tiny.yaml}\n")  # fmt: skip
+    ok = _torchrun(*common, "--set", "sim.num_envs=4", "--set", f"evaluation={{protocol: {proto}, interval: 1}}")
     assert ok.returncode == 0, ok.stderr[-3000:]
     assert ok.stderr.count("iterations 0 -> 1") == 1 and "on 2 ranks" in ok.stderr  # rank 0 alone reports
-    meta = json.loads((tmp_path / "expert_smoke_cpu/training_state.json").read_text())
+    run = tmp_path / "expert_smoke_cpu"
+    meta = json.loads((run / "training_state.json").read_text())
     assert (meta["num_envs"], meta["world_size"]) == (4, 2)
+    assert (run / "eval_log.csv").read_text().count("\n") == 1 + 1 and (run / "eval_curves.png").is_file()
+    from hmpzoo.eval.results import read_result
+
+    result = read_result(run / "evals/fidelity_tiny/it000001/result.json")
+    assert "sharded over 2 ranks" in result.notes and len(result.tables["episodes"].rows) == 4
 
 
 def test_merge_shards_orders_rows_as_one_process_writes_them() -> None:
