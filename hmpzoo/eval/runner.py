@@ -49,6 +49,16 @@ ROLLOUTS: dict[str, Rollout] = {
 UNSHARDABLE = {"codebook": "its `stages` table holds statistics over all rollouts together"}
 
 
+def local_num_envs(protocol: ProtocolSpec) -> int:
+    """This rank's share of the protocol's envs; UserError (one line) if the protocol cannot be split over the
+    ranks of the process group (its task, or its env count)."""
+    world = distributed.world_size()
+    if world > 1 and protocol.task in UNSHARDABLE:
+        raise UserError(f"protocol {protocol.name} cannot be split across {world} ranks: "
+                        f"{UNSHARDABLE[protocol.task]}; run it in one process")  # fmt: skip
+    return distributed.shard_num_envs(protocol.num_envs)
+
+
 def run_protocol(protocol: ProtocolSpec, policy_ref: str | Policy, run: RunSpec | None = None) -> Result:
     """Score a policy (reference or loaded) on `protocol` with the robot and backend of `run`.
 
@@ -62,10 +72,7 @@ def run_protocol(protocol: ProtocolSpec, policy_ref: str | Policy, run: RunSpec 
                         f"(runnable: {', '.join(ROLLOUTS)})")  # fmt: skip
     distributed.init(distributed.rank_device(run.sim))
     world = distributed.world_size()
-    if world > 1 and protocol.task in UNSHARDABLE:
-        raise UserError(f"protocol {protocol.name} cannot be split across {world} ranks: "
-                        f"{UNSHARDABLE[protocol.task]}; run it in one process")  # fmt: skip
-    local_envs = distributed.shard_num_envs(protocol.num_envs)
+    local_envs = local_num_envs(protocol)
     shard = protocol if world == 1 else protocol.model_copy(update={"num_envs": local_envs})
     sim_spec = distributed.shard_sim(run.sim.model_copy(update={"num_envs": protocol.num_envs}))
     sim = make_sim(run.robot, sim_spec)

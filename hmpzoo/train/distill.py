@@ -45,7 +45,6 @@ from torch import Tensor
 from hmpzoo import distributed
 from hmpzoo.cli.errors import UserError
 from hmpzoo.envs.env import LocomotionEnv
-from hmpzoo.eval.protocol import load_protocol
 from hmpzoo.models.expert import ExpertPolicy
 from hmpzoo.models.hmp import HMP
 from hmpzoo.models.normalizer import RunningNorm
@@ -55,7 +54,7 @@ from hmpzoo.sim import make_sim
 from hmpzoo.tasks.tracking import TrackingTask
 from hmpzoo.train.distill_config import DistillSpec
 from hmpzoo.train.distill_loss import distill_loss_from_output, magnitude_weight
-from hmpzoo.train.evaluation import EVAL_LOG, evaluate_saved_policy
+from hmpzoo.train.evaluation import EVAL_LOG, evaluate_saved_policy, load_evaluation
 from hmpzoo.train.ppo import ChunkSummary, _CsvLog, _progress, code_state, warm_up
 from hmpzoo.train.state import has_training_state, load_training_state, save_training_state, saved_iteration
 from hmpzoo.utils.devices import device_name
@@ -223,7 +222,7 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
         each = f" ({local_envs} on each of {world} ranks)" if world > 1 else ""
         raise UserError(f"minibatches ({spec.minibatches}) must not exceed sim.num_envs ({spec.sim.num_envs}){each}")
     expert_folder = resolve(spec.expert)  # before anything is built or written
-    protocol = load_protocol(spec.evaluation.protocol) if spec.evaluation is not None else None
+    protocol = load_evaluation(spec.evaluation)
     start_it = saved_iteration(run_dir) if resume else 0
     chunk = spec.model_copy(update={"seed": spec.seed + start_it})  # each chunk draws fresh random streams
     torch.manual_seed(distributed.rank_seed(chunk.seed))

@@ -21,12 +21,24 @@ import time
 from pathlib import Path
 
 from hmpzoo import distributed
-from hmpzoo.eval.protocol import ProtocolSpec
+from hmpzoo.eval.protocol import ProtocolSpec, load_protocol
 from hmpzoo.eval.results import Result
-from hmpzoo.eval.runner import run_protocol, write_outputs
+from hmpzoo.eval.runner import local_num_envs, run_protocol, write_outputs
 from hmpzoo.specs.run import RunSpec
+from hmpzoo.train.config import TrainEvalSpec
 
 EVAL_LOG, EVALS_DIR = "eval_log.csv", "evals"
+
+
+def load_evaluation(spec: TrainEvalSpec | None) -> ProtocolSpec | None:
+    """The protocol of a spec's `evaluation:` (None for none), checked before any training: an unknown name, or
+    a protocol that cannot be split over this run's ranks, stops the run before it starts, not at its first
+    evaluation. Call after `distributed.init`."""
+    if spec is None:
+        return None
+    protocol = load_protocol(spec.protocol)
+    local_num_envs(protocol)
+    return protocol
 
 
 def eval_row(iteration: int, result: Result, wall_s: float) -> dict:

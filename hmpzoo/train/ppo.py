@@ -38,12 +38,11 @@ from hmpzoo import distributed
 from hmpzoo.envs.build import build_env
 from hmpzoo.envs.env import LocomotionEnv
 from hmpzoo.envs.hmp_action import HMPAction
-from hmpzoo.eval.protocol import load_protocol
 from hmpzoo.models.code_policy import CodePolicy, actor_config
 from hmpzoo.models.expert import ExpertPolicy, deployment_contract
 from hmpzoo.models.joint_policy import JointPolicy
 from hmpzoo.train.config import TrainSpec
-from hmpzoo.train.evaluation import EVAL_LOG, evaluate_saved_policy
+from hmpzoo.train.evaluation import EVAL_LOG, evaluate_saved_policy, load_evaluation
 from hmpzoo.train.state import has_training_state, load_training_state, save_training_state, saved_iteration
 from hmpzoo.utils.devices import device_name
 
@@ -185,8 +184,7 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     world, main = distributed.world_size(), distributed.is_main()
     distributed.shard_num_envs(spec.sim.num_envs)  # before anything is written
     start_it = saved_iteration(run_dir) if resume else 0
-    # an unknown protocol stops the run before it starts
-    protocol = load_protocol(spec.evaluation.protocol) if spec.evaluation is not None else None
+    protocol = load_evaluation(spec.evaluation)
     chunk = spec.model_copy(update={"seed": spec.seed + start_it})  # each chunk draws fresh random streams
     torch.manual_seed(distributed.rank_seed(chunk.seed))
     env, alg, cfg = build(chunk)  # before anything is written: a spec that cannot run leaves no folder

@@ -6,3 +6,4 @@ name: navigation_rt_d8
 task:
   name: navigation
 iterations: 5500
+evaluation: {protocol: navigation, interval: 500}  # the paper-size navigation protocol, every 500 iterations

@@ -9,3 +9,4 @@ sim:
   num_envs: 32
 iterations: 10
 save_interval: 5
+evaluation: null  # the paper-size evaluation of the spec it extends is not a smoke run's

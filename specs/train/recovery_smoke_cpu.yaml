@@ -11,3 +11,4 @@ task:
   motions: null
 iterations: 10
 save_interval: 5
+evaluation: null  # the paper-size evaluation of the spec it extends is not a smoke run's

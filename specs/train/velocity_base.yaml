@@ -16,3 +16,5 @@ algorithm:
   learning_rate: 1.0e-3
 iterations: 4500               # the paper's velocity-tracking run
 save_interval: 100
+# the saved policy on the paper-size velocity_tracking protocol every 500 iterations (eval_log.csv, eval_curves.png)
+evaluation: {protocol: velocity_tracking, interval: 500}

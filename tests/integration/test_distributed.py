@@ -270,6 +270,11 @@ def test_cli_train_under_torchrun(tmp_path: Path) -> None:
     proto.write_text(f"extends: {ROOT / 'specs/protocols/tracking_fidelity.yaml'}\nname: fidelity_tiny\n"
                      "num_envs: 4\nduration_s: 1.0\nbootstrap: {n_resamples: 200}\n"
                      "tracking_fidelity: {motion_set: motions/synthetic_tiny.yaml}\n")  # fmt: skip
+    odd = tmp_path / "fidelity_odd.yaml"  # 3 envs: no even split, found before training starts
+    odd.write_text(f"extends: {proto}\nname: fidelity_odd\nnum_envs: 3\n")
+    bad = _torchrun(*common, "--set", "sim.num_envs=4", "--set", f"evaluation={{protocol: {odd}, interval: 1}}")
+    assert bad.returncode != 0 and "num_envs 3 cannot be split across 2 ranks" in bad.stderr, bad.stderr[-2000:]
+    assert not (tmp_path / "expert_smoke_cpu").exists()
     ok = _torchrun(*common, "--set", "sim.num_envs=4", "--set", f"evaluation={{protocol: {proto}, interval: 1}}")
     assert ok.returncode == 0, ok.stderr[-3000:]
     assert ok.stderr.count("iterations 0 -> 1") == 1 and "on 2 ranks" in ok.stderr  # rank 0 alone reports
