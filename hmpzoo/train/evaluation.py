@@ -1,8 +1,8 @@
 """Evaluation during training: a protocol scored on the run's saved policy every `evaluation.interval` iterations.
 
-At each such iteration `hmpzoo.train.ppo.train` saves the policy (run_dir/policy) and scores that checkpoint,
-exactly as `hmpzoo eval` would (`run_protocol`: the protocol's envs, seed and duration, the run's robot and
-backend). The run folder gains
+At each such iteration training saves the checkpoint (PPO, `hmpzoo.train.ppo`: run_dir/policy; distillation,
+`hmpzoo.train.distill`: run_dir/hmp, the expert beside it) and scores it exactly as `hmpzoo eval` would
+(`run_protocol`: the protocol's envs, seed and duration, the run's robot and backend). The run folder gains
 
 - `evals/<protocol>/it<NNNNNN>/result.json` (+ report.md): the full result of each evaluation;
 - `eval_log.csv`: one row per evaluation, the iteration, the protocol's aggregates with their 95% CIs
