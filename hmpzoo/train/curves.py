@@ -1,6 +1,6 @@
-"""Training curves as PNG, from a run's CSV log: PPO (reward, episode length, reward terms, throughput) or
-distillation (losses, latent norms, per-stage perplexity and code usage); and the evaluations during training
-(`eval_log.csv`: each metric with its 95% CI against the iteration)."""
+"""Training curves as PNG, from a run's CSV log: PPO (reward, episode length, reward terms, throughput, action
+std, start sampling or curriculum level) or distillation (losses, latent norms, per-stage perplexity and code
+usage); and the evaluations during training (`eval_log.csv`: each metric with its 95% CI against the iteration)."""
 
 from __future__ import annotations
 
@@ -97,18 +97,19 @@ def plot_eval_log(log_csv: Path, png: Path, title: str = "") -> Path:
     names = [k for k in c if k not in ("iteration", "eval_s") and not k.endswith(("_ci_low", "_ci_high"))]
     cols = min(3, max(len(names), 1))
     rows = max(math.ceil(len(names) / cols), 1)
-    fig, ax = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), sharex=True, layout="constrained",
-                           squeeze=False)  # fmt: skip
+    fig, ax = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), layout="constrained", squeeze=False)
     groups = {p: [i for i, q in enumerate(protocol) if q == p] for p in dict.fromkeys(protocol)}
     for a, name in zip(ax.flat, names, strict=False):
         for p, idx in groups.items():
             x, y = [c["iteration"][i] for i in idx], [c[name][i] for i in idx]
             err = None
             if f"{name}_ci_low" in c:  # the CI as error bars: evaluations are sparse, often a single point
-                err = [[y[j] - c[f"{name}_ci_low"][i] for j, i in enumerate(idx)],
-                       [c[f"{name}_ci_high"][i] - y[j] for j, i in enumerate(idx)]]  # fmt: skip
+                # clamped at 0: a percentile-bootstrap CI of a ratio can (rarely) leave out its point value
+                err = [[max(y[j] - c[f"{name}_ci_low"][i], 0.0) for j, i in enumerate(idx)],
+                       [max(c[f"{name}_ci_high"][i] - y[j], 0.0) for j, i in enumerate(idx)]]  # fmt: skip
             a.errorbar(x, y, yerr=err, marker="o", ms=3, capsize=3, label=p)
         a.set_ylabel(name)
+        a.set_xlabel("training iteration")  # on every panel: the grid's last row may be partly empty
     if len(groups) > 1:
         ax.flat[0].legend(fontsize=7)
     for a in list(ax.flat)[len(names) :]:

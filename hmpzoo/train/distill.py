@@ -52,10 +52,11 @@ from hmpzoo.models.rvq import ResidualVQ
 from hmpzoo.motion.library import MotionLibrary
 from hmpzoo.sim import make_sim
 from hmpzoo.tasks.tracking import TrackingTask
+from hmpzoo.train.csv_log import CsvLog
 from hmpzoo.train.distill_config import DistillSpec
 from hmpzoo.train.distill_loss import distill_loss_from_output, magnitude_weight
-from hmpzoo.train.evaluation import EVAL_LOG, evaluate_saved_policy, load_evaluation
-from hmpzoo.train.ppo import ChunkSummary, _CsvLog, _progress, code_state, warm_up
+from hmpzoo.train.evaluation import EVAL_LOG, evaluate_and_log, load_evaluation, missing_evaluation
+from hmpzoo.train.ppo import ChunkSummary, _progress, code_state, warm_up
 from hmpzoo.train.state import has_training_state, load_training_state, save_training_state, saved_iteration
 from hmpzoo.utils.devices import device_name
 from hmpzoo.utils.files import atomic_write_bytes
@@ -222,7 +223,7 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
         each = f" ({local_envs} on each of {world} ranks)" if world > 1 else ""
         raise UserError(f"minibatches ({spec.minibatches}) must not exceed sim.num_envs ({spec.sim.num_envs}){each}")
     expert_folder = resolve(spec.expert)  # before anything is built or written
-    protocol = load_evaluation(spec.evaluation)
+    protocol = load_evaluation(spec.evaluation, "hmp")
     start_it = saved_iteration(run_dir) if resume else 0
     chunk = spec.model_copy(update={"seed": spec.seed + start_it})  # each chunk draws fresh random streams
     torch.manual_seed(distributed.rank_seed(chunk.seed))
@@ -251,8 +252,11 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
     deadline = time.monotonic() + 60 * max_minutes if max_minutes else None
     steps = spec.rollout_steps * env.num_envs * world  # all ranks' env steps an iteration
     t0, it, saved = time.monotonic(), start_it, start_it
-    log = _CsvLog(run_dir / LOG_FILE) if main else None
-    eval_log = _CsvLog(run_dir / EVAL_LOG) if main and protocol is not None else None
+    log = CsvLog(run_dir / LOG_FILE) if main else None
+    eval_log = CsvLog(run_dir / EVAL_LOG) if main else None
+    eval_s = 0.0  # wall time of the evaluations, left out of the chunk's throughput
+    if protocol is not None and missing_evaluation(run_dir, start_it, spec.evaluation):  # cut off while it scored
+        eval_s += evaluate_and_log(run_dir, run_dir / HMP_DIR, start_it, protocol, spec, eval_log)
     warmup = 0
     if start_it > 0 and it < end_it:
         warmup = warm_up(env, lambda o: expert(o["proprio"], o["history"], o["command"]), spec.resume_warmup_s)
@@ -278,18 +282,16 @@ def distill(spec: DistillSpec, *, resume: bool = False, max_minutes: float | Non
                 if it % spec.save_interval == 0 or it == end_it or evaluate:
                     _save(run_dir, hmp, opt, it, env, spec, expert_sha)
                     saved = it
-            if evaluate:  # the HMP just saved (reference encoder + decoder), every rank its shard
-                distributed.barrier()
-                if (eval_row := evaluate_saved_policy(run_dir, run_dir / HMP_DIR, it, protocol, spec)) is not None:
-                    eval_log.write(eval_row)
+            if evaluate:  # the HMP just saved (reference encoder + decoder)
+                eval_s += evaluate_and_log(run_dir, run_dir / HMP_DIR, it, protocol, spec, eval_log)
     if main and saved != it:
         _save(run_dir, hmp, opt, it, env, spec, expert_sha)
     wall = time.monotonic() - t0
     digest = distributed.state_sha256({"student": hmp})
     distributed.check_same(digest, "HMP students (weights and codebooks)")  # and the saves are complete
     env.sim.close()
-    return ChunkSummary(run_dir, start_it, it, wall, (it - start_it) * steps / max(wall, 1e-9), digest,
-                        not_restored, warmup)  # fmt: skip
+    rate = (it - start_it) * steps / max(wall - eval_s, 1e-9)
+    return ChunkSummary(run_dir, start_it, it, wall, rate, digest, not_restored, warmup)
 
 
 def _info(row: dict, stages: int) -> str:

@@ -9,36 +9,68 @@ At each such iteration training saves the checkpoint (PPO, `hmpzoo.train.ppo`: r
   (`<metric>`, `<metric>_ci_low`, `<metric>_ci_high`) and the evaluation's wall time;
 - `eval_curves.png` (redrawn by `hmpzoo train` after each chunk, `hmpzoo.train.curves.plot_eval_log`).
 
-So "train until the fidelity metrics flatten" reads off one plot. The evaluation's wall time is not part of the
-iteration's `steps_per_s`, and a chunk's `--max-minutes` is checked between iterations, so an evaluation can
-run past it by its own duration.
+So "train until the fidelity metrics flatten" reads off one plot. The evaluations' wall time is left out of the
+training throughput (the log's `steps_per_s` and the chunk's env steps/s), and a chunk's `--max-minutes` is
+checked between iterations, so an evaluation can run past it by its own duration. A chunk cut off during an
+evaluation (the policy is saved first) resumes by scoring that checkpoint before it trains on
+(`missing_evaluation`).
 """
 
 from __future__ import annotations
 
+import csv
 import math
 import time
 from pathlib import Path
 
 from hmpzoo import distributed
+from hmpzoo.cli.errors import UserError
 from hmpzoo.eval.protocol import ProtocolSpec, load_protocol
 from hmpzoo.eval.results import Result
 from hmpzoo.eval.runner import local_num_envs, run_protocol, write_outputs
 from hmpzoo.specs.run import RunSpec
 from hmpzoo.train.config import TrainEvalSpec
+from hmpzoo.train.csv_log import CsvLog
 
 EVAL_LOG, EVALS_DIR = "eval_log.csv", "evals"
 
 
-def load_evaluation(spec: TrainEvalSpec | None) -> ProtocolSpec | None:
-    """The protocol of a spec's `evaluation:` (None for none), checked before any training: an unknown name, or
-    a protocol that cannot be split over this run's ranks, stops the run before it starts, not at its first
-    evaluation. Call after `distributed.init`."""
+# Which protocols score which trained policy: the command a protocol feeds must be the one the policy was
+# trained to follow (tracking: a motion command; velocity, recovery: a velocity command; navigation: a goal).
+PROTOCOLS_FOR = {
+    "expert": ("tracking_fidelity",),
+    "hmp": ("tracking_fidelity", "codebook"),
+    "velocity": ("velocity_tracking", "speed_progression"),
+    "recovery": ("recovery", "velocity_tracking", "speed_progression"),
+    "navigation": ("navigation",),
+}
+
+
+def load_evaluation(spec: TrainEvalSpec | None, trains: str) -> ProtocolSpec | None:
+    """The protocol of a spec's `evaluation:` (None for none), checked before any training: an unknown name, a
+    protocol that does not score what the run trains (`trains`, a key of PROTOCOLS_FOR), or one that cannot be
+    split over this run's ranks stops the run before it starts, not at its first evaluation. Call after
+    `distributed.init`."""
     if spec is None:
         return None
     protocol = load_protocol(spec.protocol)
+    if protocol.task not in PROTOCOLS_FOR[trains]:
+        raise UserError(f"evaluation: protocol {protocol.name} (task {protocol.task}) cannot score what this run "
+                        f"trains ({trains}); choose one of task {' or '.join(PROTOCOLS_FOR[trains])}")  # fmt: skip
     local_num_envs(protocol)
     return protocol
+
+
+def missing_evaluation(run_dir: Path, iteration: int, spec: TrainEvalSpec | None) -> bool:
+    """Whether `iteration` is an evaluation iteration whose row `eval_log.csv` lacks (a chunk cut off while it
+    scored the checkpoint saved there). Every rank reads the same file."""
+    if spec is None or iteration == 0 or iteration % spec.interval != 0:
+        return False
+    path = run_dir / EVAL_LOG
+    if not path.is_file():
+        return True
+    with open(path, newline="") as f:
+        return not any(row.get("iteration") == str(iteration) for row in csv.DictReader(f))
 
 
 def eval_row(iteration: int, result: Result, wall_s: float) -> dict:
@@ -52,13 +84,16 @@ def eval_row(iteration: int, result: Result, wall_s: float) -> dict:
     return row
 
 
-def evaluate_saved_policy(run_dir: Path, policy_dir: Path, iteration: int, protocol: ProtocolSpec,
-                          run: RunSpec) -> dict | None:  # fmt: skip
-    """Score the checkpoint in `policy_dir` on `protocol`; rank 0 writes its result under run_dir/evals and gets
-    the `eval_log.csv` row back (other ranks, which run their shards of the protocol, get None)."""
+def evaluate_and_log(run_dir: Path, policy_dir: Path, iteration: int, protocol: ProtocolSpec, run: RunSpec,
+                     log: CsvLog | None) -> float:  # fmt: skip
+    """Score the checkpoint just saved in `policy_dir` on `protocol`, every rank its shard once all ranks can see
+    rank 0's save; rank 0 writes the result under run_dir/evals and appends its row to `log` (its eval_log.csv;
+    None on other ranks). Returns the evaluation's wall time."""
+    distributed.barrier()
     t0 = time.monotonic()
     result = run_protocol(protocol, str(policy_dir), run)
-    if not distributed.is_main():
-        return None
-    write_outputs(result, run_dir / EVALS_DIR / protocol.name / f"it{iteration:06d}", True, protocol.duration_s)
-    return eval_row(iteration, result, time.monotonic() - t0)
+    wall = time.monotonic() - t0
+    if distributed.is_main():
+        write_outputs(result, run_dir / EVALS_DIR / protocol.name / f"it{iteration:06d}", True, protocol.duration_s)
+        log.write(eval_row(iteration, result, wall))
+    return wall

@@ -21,7 +21,6 @@ and the policy. Rewards and episode terms in the log are over all ranks' envs; s
 from __future__ import annotations
 
 import contextlib
-import csv
 import io
 import time
 from collections.abc import Callable
@@ -42,7 +41,8 @@ from hmpzoo.models.code_policy import CodePolicy, actor_config
 from hmpzoo.models.expert import ExpertPolicy, deployment_contract
 from hmpzoo.models.joint_policy import JointPolicy
 from hmpzoo.train.config import TrainSpec
-from hmpzoo.train.evaluation import EVAL_LOG, evaluate_saved_policy, load_evaluation
+from hmpzoo.train.csv_log import CsvLog
+from hmpzoo.train.evaluation import EVAL_LOG, evaluate_and_log, load_evaluation, missing_evaluation
 from hmpzoo.train.state import has_training_state, load_training_state, save_training_state, saved_iteration
 from hmpzoo.utils.devices import device_name
 
@@ -184,7 +184,7 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     world, main = distributed.world_size(), distributed.is_main()
     distributed.shard_num_envs(spec.sim.num_envs)  # before anything is written
     start_it = saved_iteration(run_dir) if resume else 0
-    protocol = load_evaluation(spec.evaluation)
+    protocol = load_evaluation(spec.evaluation, "expert" if spec.task.name == "tracking" else spec.task.name)
     chunk = spec.model_copy(update={"seed": spec.seed + start_it})  # each chunk draws fresh random streams
     torch.manual_seed(distributed.rank_seed(chunk.seed))
     env, alg, cfg = build(chunk)  # before anything is written: a spec that cannot run leaves no folder
@@ -211,8 +211,11 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
     steps = cfg["num_steps_per_env"] * env.num_envs * world  # all ranks' env steps an iteration
     set_curriculum = getattr(env.task, "set_curriculum", None)
     t0, it, total_steps = time.monotonic(), start_it, 0
-    log = _CsvLog(run_dir / LOG_FILE) if main else None
-    eval_log = _CsvLog(run_dir / EVAL_LOG) if main and protocol is not None else None
+    log = CsvLog(run_dir / LOG_FILE) if main else None
+    eval_log = CsvLog(run_dir / EVAL_LOG) if main else None
+    eval_s = 0.0  # wall time of the evaluations, left out of the chunk's throughput
+    if protocol is not None and missing_evaluation(run_dir, start_it, spec.evaluation):  # cut off while it scored
+        eval_s += evaluate_and_log(run_dir, run_dir / POLICY_DIR, start_it, protocol, spec, eval_log)
     env.desynchronize_timeouts()
     alg.train_mode()
     warmup, saving = 0, True  # saving: the state on disk is this iteration's
@@ -240,16 +243,15 @@ def train(spec: TrainSpec, *, resume: bool = False, max_minutes: float | None = 
                 if saving:
                     _save(run_dir, alg, it, env, spec)
             if evaluate:
-                distributed.barrier()  # every rank scores the policy rank 0 has just saved
-                if (eval_row := evaluate_saved_policy(run_dir, run_dir / POLICY_DIR, it, protocol, spec)) is not None:
-                    eval_log.write(eval_row)
+                eval_s += evaluate_and_log(run_dir, run_dir / POLICY_DIR, it, protocol, spec, eval_log)
     if main and not saving:
         _save(run_dir, alg, it, env, spec)
     wall = time.monotonic() - t0
     digest = distributed.state_sha256({"actor": alg.actor, "critic": alg.critic})
     distributed.check_same(digest, "actor and critic")  # also: the state on disk is complete before any rank goes on
     env.sim.close()
-    return ChunkSummary(run_dir, start_it, it, wall, total_steps / max(wall, 1e-9), digest, not_restored, warmup)
+    rate = total_steps / max(wall - eval_s, 1e-9)
+    return ChunkSummary(run_dir, start_it, it, wall, rate, digest, not_restored, warmup)
 
 
 def _over_ranks(r: Iteration) -> Iteration:
@@ -360,39 +362,6 @@ def _row(it: int, r: Iteration, steps: int, alg: PPO, env: LocomotionEnv) -> dic
     row["episode_length_s"] = row.pop("length_s")
     row.update({f"loss_{k}": float(v) for k, v in r.losses.items()})
     return row
-
-
-class _CsvLog:
-    """Append rows to a CSV, floats to 6 significant digits. A row with new columns (episode terms appear once
-    episodes end) rewrites the file with the wider header, earlier rows left blank there; a resumed run keeps the
-    file's columns."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.fields: list[str] | None = None
-        if path.exists():
-            with open(path, newline="") as f:
-                self.fields = next(csv.reader(f), None)
-
-    def write(self, row: dict) -> None:
-        row = {k: f"{v:.6g}" if isinstance(v, float) else v for k, v in row.items()}
-        if self.fields is not None and not set(row) <= set(self.fields):
-            with open(self.path, newline="") as f:
-                rows = list(csv.DictReader(f))
-            self.fields = self.fields + [k for k in row if k not in self.fields]
-            tmp = self.path.with_name(f".{self.path.name}.tmp")
-            with open(tmp, "w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=self.fields, restval="")
-                w.writeheader()
-                w.writerows(rows)
-            tmp.replace(self.path)
-        new = self.fields is None
-        self.fields = self.fields or list(row)
-        with open(self.path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=self.fields, restval="")
-            if new:
-                w.writeheader()
-            w.writerow(row)
 
 
 def _progress(quiet: bool) -> Progress:

@@ -154,16 +154,16 @@ def test_evaluation_during_distillation_scores_the_saved_hmp(tmp_path: Path, exp
                      "tracking_fidelity: {motion_set: motions/synthetic_tiny.yaml}\n")  # fmt: skip
     argv = ["train", str(ROOT / "specs/train/hmp_smoke_cpu.yaml"), "--set", f"out_dir={tmp_path}",
             "--set", f"expert={expert}", "--set", "sim.threads=1", "--set", f"task.motions={MOTIONS}",
-            "--set", f"evaluation={{protocol: {proto}, interval: 2}}", "--iterations", "2", "--quiet"]  # fmt: skip
+            "--set", f"evaluation={{protocol: {proto}, interval: 1}}", "--iterations", "2", "--quiet"]  # fmt: skip
     assert run_guarded(app, argv) == 0, capsys.readouterr().err
     run = tmp_path / "hmp_smoke_cpu"
     with open(run / "eval_log.csv", newline="") as f:
-        (row,) = list(csv.DictReader(f))
-    assert row["iteration"] == "2" and (run / "eval_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    result = read_result(run / "evals/fidelity_tiny/it000002/result.json")
-    assert result.provenance.checkpoints == {
-        "hmp/model.safetensors": checkpoint_hashes(run / HMP_DIR)["model.safetensors"]
-    }
+        assert [r["iteration"] for r in csv.DictReader(f)] == ["1", "2"]
+    assert (run / "eval_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    first, result = (read_result(run / f"evals/fidelity_tiny/it00000{i}/result.json") for i in (1, 2))
+    sha = checkpoint_hashes(run / HMP_DIR)["model.safetensors"]
+    assert result.provenance.checkpoints == {"hmp/model.safetensors": sha}
+    assert first.provenance.checkpoints["hmp/model.safetensors"] != sha  # saved at iteration 1 for its evaluation
     spec = _spec(tmp_path, expert)
     again = run_protocol(load_protocol(proto), str(run / HMP_DIR), spec)
     assert [a.value for a in again.aggregates] == [a.value for a in result.aggregates]

@@ -131,12 +131,27 @@ def test_evaluation_during_training_scores_each_saved_policy(tmp_path: Path) -> 
     png = plot_eval_log(s.run_dir / EVAL_LOG, tmp_path / "eval_curves.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
+    # a chunk cut off while it scored iteration 4 (saved, not logged): the next chunk scores it before training on
+    log = (s.run_dir / EVAL_LOG).read_text().splitlines()
+    (s.run_dir / EVAL_LOG).write_text("\n".join(log[:-1]) + "\n")
+    s2 = train(spec.model_copy(update={"iterations": 5}), resume=True, quiet=True)
+    assert (s2.first_iteration, s2.last_iteration) == (4, 5)
+    with open(s.run_dir / EVAL_LOG, newline="") as f:
+        assert [int(r["iteration"]) for r in csv.DictReader(f)] == [2, 4]
+    redone = read_result(s.run_dir / EVALS_DIR / "fidelity_tiny" / "it000004" / "result.json")
+    assert [a.value for a in redone.aggregates] == [a.value for a in results[1].aggregates]
 
-def test_an_unknown_evaluation_protocol_stops_the_run_before_it_starts(tmp_path: Path) -> None:
+
+def test_an_evaluation_that_cannot_run_stops_the_run_before_it_starts(tmp_path: Path) -> None:
+    """An unknown protocol, or one whose command the policy does not follow (velocity commands for the expert)."""
+    from hmpzoo.cli.errors import UserError
     from hmpzoo.specs.loader import SpecError
 
     spec = _spec(tmp_path, 2)
-    spec = spec.model_validate({**spec.model_dump(), "evaluation": {"protocol": "no_such_protocol", "interval": 1}})
-    with pytest.raises(SpecError, match="unknown protocol 'no_such_protocol'"):
-        train(spec, quiet=True)
-    assert not (tmp_path / spec.name).exists()
+    for protocol, error, match in (("no_such_protocol", SpecError, "unknown protocol 'no_such_protocol'"),
+                                   ("velocity_tracking_cpu64", UserError, "cannot score what this run trains "
+                                    r"\(expert\); choose one of task tracking_fidelity")):  # fmt: skip
+        bad = spec.model_validate({**spec.model_dump(), "evaluation": {"protocol": protocol, "interval": 1}})
+        with pytest.raises(error, match=match):
+            train(bad, quiet=True)
+        assert not (tmp_path / spec.name).exists()

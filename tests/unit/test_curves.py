@@ -22,14 +22,19 @@ def test_curves_from_a_log_with_two_cards(tmp_path: Path) -> None:
 
 
 def test_curves_of_a_log_whose_sampling_columns_start_at_a_resume(tmp_path: Path) -> None:
-    """Rows written before the start-sampling columns existed leave them empty (`_CsvLog` widens the header)."""
+    """Rows written before the start-sampling columns existed leave them empty (`CsvLog` widens the header)."""
+    from hmpzoo.train.csv_log import CsvLog
+
     log = tmp_path / "train_log.csv"
-    rows = ["iteration,steps_per_s,reward,action_std,device,sampling_entropy,sampling_top_clip_share,"
-            "sampling_top_clip_base_share"]  # fmt: skip
-    rows += [f"{i},1000,0.1,0.5,cpu,,," for i in range(3)] + [f"{i},1000,0.1,0.5,cpu,0.8,0.3,0.26" for i in (3, 4)]
-    log.write_text("\n".join(rows) + "\n")
+    base = {"steps_per_s": 1000.0, "reward": 0.1, "action_std": 0.5, "r_body_pos": 0.5, "device": "cpu"}
+    for i in range(3):
+        CsvLog(log).write({"iteration": i, **base})
+    sampling = {"sampling_entropy": 0.8, "sampling_top_clip_share": 0.3, "sampling_top_clip_base_share": 0.26}
+    for i in (3, 4):  # a resumed chunk (a new CsvLog on the file) logs three more columns
+        CsvLog(log).write({"iteration": i, **base, **sampling})
     cols = read_log(log)
-    assert math.isnan(cols["sampling_entropy"][0]) and cols["sampling_top_clip_share"][3] == 0.3
+    assert len(cols["iteration"]) == 5 and math.isnan(cols["sampling_entropy"][0])
+    assert cols["sampling_top_clip_share"][3] == 0.3
     png = plot_training_log(log, tmp_path / "curves.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -53,7 +58,8 @@ def test_evaluation_curves_keep_protocols_apart(tmp_path: Path) -> None:
 
     log = tmp_path / "eval_log.csv"
     rows = ["iteration,protocol,err,err_ci_low,err_ci_high,rate,eval_s"]
-    rows += ["500,p64,80,75,85,0.4,3", "1000,p64,70,66,74,0.3,3", "1500,p1024,65,64,66,0.2,24"]
+    # the last CI leaves out its point (a percentile bootstrap of a ratio can): drawn, not refused
+    rows += ["500,p64,80,75,85,0.4,3", "1000,p64,70,66,74,0.3,3", "1500,p1024,65,66,67,0.2,24"]
     log.write_text("\n".join(rows) + "\n")
     assert "protocol" not in read_log(log)  # a text column
     png = plot_eval_log(log, tmp_path / "eval_curves.png")
