@@ -53,10 +53,10 @@ def run_guarded(app: typer.Typer, argv: list[str] | None = None) -> int:
         if isinstance(e, typer.Abort):
             print("aborted", file=sys.stderr)
             return 130
-        import click
-
-        if isinstance(e, click.ClickException):  # click usage errors
-            e.show()
+        if isinstance(e, typer.TyperException):  # usage errors (an extra argument, an unknown option): one line too
+            ctx = getattr(e, "ctx", None)
+            hint = f" (see {ctx.command_path} --help)" if ctx is not None else ""
+            print(f"error: {e.format_message()}{hint}", file=sys.stderr)
             return 2
         raise
     return 0

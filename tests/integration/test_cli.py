@@ -40,6 +40,16 @@ def test_bad_spec_is_one_line_with_file_line_field(tmp_path: Path) -> None:
     assert len(lines) == 1 and "bad.yaml:6: sim.num_envz: unknown field (did you mean num_envs?)" in lines[0]
 
 
+def test_a_usage_error_is_one_line() -> None:
+    """An extra argument or an unknown option: one line naming it and the command's help, exit code 2."""
+    for args, says in ((("train", "specs/train/expert_smoke_cpu.yaml", "extra_arg"), "unexpected extra argument"),
+                       (("eval", "specs/eval/quickstart.yaml", "--no-such-option"), "No such option")):  # fmt: skip
+        r = hmpzoo(*args)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1, r.stderr
+        assert lines[0].startswith("error: ") and says in lines[0] and "--help)" in lines[0], lines[0]
+
+
 def test_eval_unknown_protocol_writes_nothing(tmp_path: Path) -> None:
     spec = tmp_path / "e.yaml"
     out = tmp_path / "out"
