@@ -13,6 +13,7 @@ from rich.table import Table
 from hmpzoo.cli.errors import UserError, register
 
 if TYPE_CHECKING:  # mujoco and the motion pipeline load when a command runs, not for `hmpzoo --help`
+    from hmpzoo.assets.config import RobotSpec
     from hmpzoo.assets.robot import Robot
     from hmpzoo.motion.sources import MotionSet
 
@@ -22,12 +23,13 @@ app = typer.Typer(help="Motion sets: convert clips to 50 Hz, show what a set hol
 _SPEC_EXT = (".yaml", ".yml")
 
 
-def _robot() -> Robot:
+def _robot(spec: RobotSpec | None = None) -> Robot:
+    """The G1 (the default robot spec, or a run's) that clips are converted and checked against."""
     from hmpzoo.assets.config import RobotSpec
     from hmpzoo.assets.robot import Robot
     from hmpzoo.sim.config import SimSpec
 
-    return Robot.build(RobotSpec(), SimSpec())
+    return Robot.build(spec or RobotSpec(), SimSpec())
 
 
 def _load(spec_path: Path, overrides: list[str], console: Console, robot: Robot) -> MotionSet:
@@ -149,6 +151,60 @@ def fetch_cmd(
     robot = _robot()
     ms = _load(spec, set_, console, robot)
     console.print(f"[green]ok[/] {len(ms.clips)} clips of {ms.spec.name} in {motion_cache_dir(robot)}")
+
+
+@app.command("sampling")
+def sampling_cmd(
+    run_dir: Path = typer.Argument(..., help="an expert training run folder (spec.json + training state)"),
+    top: int = typer.Option(10, "--top", min=1, help="bins to list, most-drawn first"),
+    json_: bool = typer.Option(False, "--json", help="every bin and clip as JSON on stdout"),
+) -> None:
+    """Where a tracking run's adaptive sampler sends the episode starts, and the failure rates behind it."""
+    import json
+    import math
+
+    from safetensors.torch import load_file
+
+    from hmpzoo.motion.library import MotionLibrary
+    from hmpzoo.train.config import TrainSpec
+    from hmpzoo.train.state import STATE_FILE
+
+    if not (run_dir / "spec.json").is_file() or not (run_dir / STATE_FILE).is_file():
+        raise UserError(f"{run_dir}: not a training run folder (needs spec.json and {STATE_FILE})")
+    spec = TrainSpec.model_validate_json((run_dir / "spec.json").read_text())
+    if spec.task.name != "tracking":
+        raise UserError(f"{run_dir}: a {spec.task.name} run; start sampling is the tracking task's")
+    state = load_file(str(run_dir / STATE_FILE))
+    keys = ("env.task.bin_failure_ema", "env.task.bin_visit_ema")  # `TrackingTask.state_dict` under the env part
+    if not all(k in state for k in keys):
+        raise UserError(f"{run_dir}: its training state holds no sampler statistics (saved before they existed)")
+    lib = MotionLibrary.from_spec(spec.task.motions, _robot(spec.robot), sampling=spec.task.sampling)
+    sampler = lib.sampler
+    for key, mine in zip(keys, (sampler.fail_ema, sampler.visit_ema), strict=True):
+        if state[key].shape != mine.shape:
+            raise UserError(f"{run_dir}: {key} has {state[key].numel()} bins, {spec.task.motions} gives "
+                            f"{mine.numel()} (the motion set changed)")  # fmt: skip
+        mine.copy_(state[key])
+    bins, clips = sampler.report(lib.clip_names, lib.fps)
+    if json_:
+        typer.echo(json.dumps({"run": str(run_dir), "bins": bins, "clips": clips}, indent=1))
+        return
+    console = Console()
+    fmt = lambda x: "—" if math.isnan(x) else f"{x:.2f}"  # noqa: E731
+    t = Table(title=f"{run_dir}: the {top} bins that draw the most starts (of {len(bins)})")
+    for col in ("clip", "time (s)", "failures / 1,000 env-steps", "starts now", "starts at base"):
+        t.add_column(col, justify="left" if col == "clip" else "right")
+    for r in sorted(bins, key=lambda r: -r["start_share"])[:top]:
+        t.add_row(r["clip"], f"{r['start_s']:.1f}–{r['end_s']:.1f}", fmt(r["failures_per_1000_steps"]),
+                  f"{100 * r['start_share']:.1f}%", f"{100 * r['base_share']:.1f}%")  # fmt: skip
+    console.print(t)
+    c = Table(title="per clip")
+    for col in ("clip", "starts now", "starts at base", "highest bin failures / 1,000 env-steps"):
+        c.add_column(col, justify="left" if col == "clip" else "right")
+    for r in sorted(clips, key=lambda r: -r["start_share"]):
+        c.add_row(r["clip"], f"{100 * r['start_share']:.1f}%", f"{100 * r['base_share']:.1f}%",
+                  fmt(r["max_failures_per_1000_steps"]))  # fmt: skip
+    console.print(c)
 
 
 __all__ = ["app", "info_table"]

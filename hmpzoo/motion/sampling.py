@@ -133,6 +133,30 @@ class BinSampler:
         p = self.probabilities() if bin_probabilities is None else bin_probabilities
         return torch.zeros(len(self.clip_num_bins), device=p.device, dtype=p.dtype).index_add_(0, self.bin_clip, p)
 
+    def report(self, clip_names: tuple[str, ...], fps: float) -> tuple[list[dict], list[dict]]:
+        """Where the starts go and why, from the current EMAs: one row per bin (clip, its time span in s, failures
+        per 1,000 env-steps spent there, share of starts now and at base) and one per clip (the same shares, its
+        highest bin rate). Shares are fractions (each list sums to 1)."""
+        p, rate = self.probabilities().double().cpu(), self.rates().double().cpu()
+        base = self.base.double().cpu()
+        visited = (self.visit_ema > 0).cpu()
+        bins = []
+        for b in range(self.num_bins):
+            start, length = int(self.bin_start[b]), int(self.bin_len[b])
+            bins.append({"clip": clip_names[int(self.bin_clip[b])], "start_s": start / fps,
+                         "end_s": (start + length) / fps,
+                         "failures_per_1000_steps": 1e3 * float(rate[b]) if visited[b] else math.nan,
+                         "start_share": float(p[b]), "base_share": float(base[b])})  # fmt: skip
+        now, at_base = self.clip_probabilities(p), self.clip_probabilities(base)
+        clips = []
+        for c, name in enumerate(clip_names):
+            first, n = int(self.clip_first_bin[c]), int(self.clip_num_bins[c])
+            rates = [r["failures_per_1000_steps"] for r in bins[first : first + n]]
+            seen = [r for r in rates if not math.isnan(r)]
+            clips.append({"clip": name, "start_share": float(now[c]), "base_share": float(at_base[c]),
+                          "max_failures_per_1000_steps": max(seen) if seen else math.nan})  # fmt: skip
+        return bins, clips
+
     def log_stats(self) -> dict[str, float]:
         """For the training log: the entropy of the bin distribution relative to log(B) (1: uniform; lower when
         focused on failures), and the share of starts of the clip that gets most of them now, beside its base

@@ -155,3 +155,27 @@ def test_an_evaluation_that_cannot_run_stops_the_run_before_it_starts(tmp_path: 
         with pytest.raises(error, match=match):
             train(bad, quiet=True)
         assert not (tmp_path / spec.name).exists()
+
+
+def test_motion_sampling_reports_where_the_starts_go(tmp_path: Path, capsys) -> None:
+    """`hmpzoo motion sampling RUN --json`: every bin's failure rate and share of starts, from the saved state."""
+    from hmpzoo.cli.app import app
+    from hmpzoo.cli.errors import run_guarded
+
+    s = train(_spec(tmp_path, 3), quiet=True)
+    capsys.readouterr()
+    assert run_guarded(app, ["motion", "sampling", str(s.run_dir), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    state = load_file(str(s.run_dir / STATE_FILE))
+    fails, visits = state["env.task.bin_failure_ema"].double(), state["env.task.bin_visit_ema"].double()
+    assert len(out["bins"]) == len(fails) and len(out["clips"]) == 3  # the synthetic set's three clips
+    for key in ("start_share", "base_share"):
+        assert sum(r[key] for r in out["bins"]) == pytest.approx(1.0, abs=1e-5)
+        assert sum(r[key] for r in out["clips"]) == pytest.approx(1.0, abs=1e-5)
+    b = int(visits.argmax())
+    assert out["bins"][b]["failures_per_1000_steps"] == pytest.approx(1e3 * float(fails[b] / visits[b]), rel=1e-5)
+    assert run_guarded(app, ["motion", "sampling", str(s.run_dir)]) == 0  # the tables
+    assert "bins that draw the most starts" in capsys.readouterr().out
+    assert run_guarded(app, ["motion", "sampling", str(tmp_path)]) == 2  # not a run folder: one line
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "not a training run folder" in err and err.count("\n") == 1
