@@ -192,15 +192,17 @@ def sampling_cmd(
     console = Console()
     fmt = lambda x: "—" if math.isnan(x) else f"{x:.2f}"  # noqa: E731
     t = Table(title=f"{run_dir}: the {top} bins that draw the most starts (of {len(bins)})")
-    for col in ("clip", "time (s)", "failures / 1,000 env-steps", "starts now", "starts at base"):
-        t.add_column(col, justify="left" if col == "clip" else "right")
+    t.add_column("clip", overflow="fold")  # whole names, folded in a narrow terminal
+    for col in ("time (s)", "failures / 1,000 env-steps", "starts now", "starts at base"):
+        t.add_column(col, justify="right")
     for r in sorted(bins, key=lambda r: -r["start_share"])[:top]:
         t.add_row(r["clip"], f"{r['start_s']:.1f}–{r['end_s']:.1f}", fmt(r["failures_per_1000_steps"]),
                   f"{100 * r['start_share']:.1f}%", f"{100 * r['base_share']:.1f}%")  # fmt: skip
     console.print(t)
     c = Table(title="per clip")
-    for col in ("clip", "starts now", "starts at base", "highest bin failures / 1,000 env-steps"):
-        c.add_column(col, justify="left" if col == "clip" else "right")
+    c.add_column("clip", overflow="fold")
+    for col in ("starts now", "starts at base", "highest bin failures / 1,000 env-steps"):
+        c.add_column(col, justify="right")
     for r in sorted(clips, key=lambda r: -r["start_share"]):
         c.add_row(r["clip"], f"{100 * r['start_share']:.1f}%", f"{100 * r['base_share']:.1f}%",
                   fmt(r["max_failures_per_1000_steps"]))  # fmt: skip
