@@ -24,7 +24,7 @@ def train_cmd(
     from hmpzoo import distributed
     from hmpzoo.specs.loader import load_spec, read_spec
     from hmpzoo.train.curves import CURVES_FILE, EVAL_CURVES_FILE, plot_eval_log
-    from hmpzoo.train.evaluation import EVAL_LOG
+    from hmpzoo.train.evaluation import EVAL_LOG, last_evaluation
 
     kind = read_spec(spec_file, set_)[0].get("kind", "train")
     if kind == "distill":  # phase 2: the HMP distilled from an expert
@@ -51,7 +51,7 @@ def train_cmd(
             Console(stderr=True).print(f"curves: {plot(s.run_dir / LOG_FILE, s.run_dir / CURVES_FILE)}")
         if (s.run_dir / EVAL_LOG).is_file():  # `evaluation:` in the spec
             png = plot_eval_log(s.run_dir / EVAL_LOG, s.run_dir / EVAL_CURVES_FILE)
-            Console(stderr=True).print(f"evaluations: {png}")
+            Console(stderr=True).print(f"evaluations: {png} (last: {last_evaluation(s.run_dir / EVAL_LOG)})")
         if s.warmup_steps:
             Console(stderr=True).print(f"resumed after a warm-up of {s.warmup_steps} env steps (no learning)")
         if s.not_restored:

@@ -84,6 +84,21 @@ def eval_row(iteration: int, result: Result, wall_s: float) -> dict:
     return row
 
 
+def last_evaluation(log_csv: Path, metrics: int = 3) -> str:
+    """One line for the console: the last row of an `eval_log.csv`, its first `metrics` metrics with their CIs."""
+    with open(log_csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return "no evaluation yet"
+    row = rows[-1]
+    names = [k for k in row if k not in ("iteration", "protocol", "eval_s") and not k.endswith(("_ci_low", "_ci_high"))]
+    parts = []
+    for k in names[:metrics]:
+        low, high = row.get(f"{k}_ci_low"), row.get(f"{k}_ci_high")
+        parts.append(f"{k} {row[k]}" + (f" [{low}, {high}]" if low not in (None, "", "nan") else ""))
+    return f"iteration {row['iteration']}, {row['protocol']}: " + ", ".join(parts)
+
+
 def evaluate_and_log(run_dir: Path, policy_dir: Path, iteration: int, protocol: ProtocolSpec, run: RunSpec,
                      log: CsvLog | None) -> float:  # fmt: skip
     """Score the checkpoint just saved in `policy_dir` on `protocol`, every rank its shard once all ranks can see

@@ -156,6 +156,8 @@ def test_evaluation_during_distillation_scores_the_saved_hmp(tmp_path: Path, exp
             "--set", f"expert={expert}", "--set", "sim.threads=1", "--set", f"task.motions={MOTIONS}",
             "--set", f"evaluation={{protocol: {proto}, interval: 1}}", "--iterations", "2", "--quiet"]  # fmt: skip
     assert run_guarded(app, argv) == 0, capsys.readouterr().err
+    err = " ".join(capsys.readouterr().err.split())  # rich may wrap the console line
+    assert "(last: iteration 2, fidelity_tiny: body_pos_error " in err
     run = tmp_path / "hmp_smoke_cpu"
     with open(run / "eval_log.csv", newline="") as f:
         assert [r["iteration"] for r in csv.DictReader(f)] == ["1", "2"]
