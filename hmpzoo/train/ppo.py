@@ -6,7 +6,8 @@ joint-space baseline (`hmpzoo.models.joint_policy`) on velocity, navigation or r
 
 The loop reads top to bottom: set the task's curriculum (`task.set_curriculum(iteration)` when the task has
 one), collect `num_steps_per_env` steps, compute returns, update, log one CSV row, save the training state and
-the inference policy every `save_interval` iterations and at the end. `--resume` continues from the run
+the inference policy every `save_interval` iterations and at the end, and with the spec's `evaluation:` score
+the policy saved every `interval` iterations (`hmpzoo.train.evaluation`). `--resume` continues from the run
 folder's training state; `max_minutes` ends the chunk cleanly (with a save) so a GPU lease of a few minutes
 can train in pieces. A code policy's run records the sha256 of its HMP and refuses to resume on another.
 
