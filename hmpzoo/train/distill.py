@@ -14,7 +14,9 @@ Each iteration reads top to bottom:
 4. log: one CSV row (`distill_log.csv`: losses, lambda_m, |y|, |y_hat|, |y - y_hat|, per-stage
    batch perplexity and code usage), a rich progress line, and every `save_interval` iterations
    (and at the end or when `max_minutes` runs out) the training state (student + optimizer,
-   `hmpzoo.train.state`, atomic) and the inference checkpoint `run_dir/hmp` (`HMP.save_pretrained`).
+   `hmpzoo.train.state`, atomic) and the inference checkpoint `run_dir/hmp` (`HMP.save_pretrained`);
+5. evaluate (with the spec's `evaluation:`): every `interval` iterations that checkpoint is scored on the
+   protocol (`hmpzoo.train.evaluation`).
 
 The run folder also holds `expert/`, a byte copy of the expert checkpoint distilled from (the
 codebook protocol finds it there: `hmpzoo.eval.policies.HMPCheckpoint`), `spec.json` and
