@@ -88,33 +88,49 @@ def plot_distill_log(log_csv: Path, png: Path, title: str = "") -> Path:
     return _finish(fig, ax, "distillation iteration", log_csv, png, title)
 
 
-def plot_eval_log(log_csv: Path, png: Path, title: str = "") -> Path:
-    """One panel per metric of `eval_log.csv` (`hmpzoo.train.evaluation`): its value and 95% CI (error bars) against the
-    iteration, a line per protocol (a run whose `evaluation:` changed protocol keeps the two apart)."""
+def eval_series(log_csv: Path) -> dict[str, dict[str, tuple[list[float], list[float], list[float], list[float]]]]:
+    """`eval_log.csv` (`hmpzoo.train.evaluation`) as {protocol: {metric: (iterations, values, below, above)}}: rows
+    kept apart by protocol, in log order; below/above are the distances to the 95% CI's ends (error bars), clamped at
+    0 (a percentile-bootstrap CI of a ratio can, rarely, leave out its point), NaN for a metric without a CI."""
     c = read_log(log_csv)
     with open(log_csv, newline="") as f:
         protocol = [r.get("protocol") or "" for r in csv.DictReader(f)]
     names = [k for k in c if k not in ("iteration", "eval_s") and not k.endswith(("_ci_low", "_ci_high"))]
+    out: dict = {}
+    for p in dict.fromkeys(protocol):
+        idx = [i for i, q in enumerate(protocol) if q == p]
+        series = {}
+        for name in names:
+            y = [c[name][i] for i in idx]
+            lo = c.get(f"{name}_ci_low", [math.nan] * len(protocol))
+            hi = c.get(f"{name}_ci_high", [math.nan] * len(protocol))
+            below = [max(v - lo[i], 0.0) if not math.isnan(lo[i]) else math.nan for v, i in zip(y, idx, strict=True)]
+            above = [max(hi[i] - v, 0.0) if not math.isnan(hi[i]) else math.nan for v, i in zip(y, idx, strict=True)]
+            series[name] = ([c["iteration"][i] for i in idx], y, below, above)
+        out[p] = series
+    return out
+
+
+def plot_eval_log(log_csv: Path, png: Path, title: str = "") -> Path:
+    """One panel per metric of `eval_log.csv`: its value and 95% CI (error bars: evaluations are sparse, often a
+    single point) against the iteration, a line per protocol (`eval_series`)."""
+    series = eval_series(log_csv)
+    names = list(next(iter(series.values()), {}))
     cols = min(3, max(len(names), 1))
     rows = max(math.ceil(len(names) / cols), 1)
     fig, ax = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), layout="constrained", squeeze=False)
-    groups = {p: [i for i, q in enumerate(protocol) if q == p] for p in dict.fromkeys(protocol)}
     for a, name in zip(ax.flat, names, strict=False):
-        for p, idx in groups.items():
-            x, y = [c["iteration"][i] for i in idx], [c[name][i] for i in idx]
-            err = None
-            if f"{name}_ci_low" in c:  # the CI as error bars: evaluations are sparse, often a single point
-                # clamped at 0: a percentile-bootstrap CI of a ratio can (rarely) leave out its point value
-                err = [[max(y[j] - c[f"{name}_ci_low"][i], 0.0) for j, i in enumerate(idx)],
-                       [max(c[f"{name}_ci_high"][i] - y[j], 0.0) for j, i in enumerate(idx)]]  # fmt: skip
-            a.errorbar(x, y, yerr=err, marker="o", ms=3, capsize=3, label=p)
+        for p, metrics in series.items():
+            x, y, below, above = metrics[name]
+            has_ci = not all(math.isnan(v) for v in below)
+            a.errorbar(x, y, yerr=[below, above] if has_ci else None, marker="o", ms=3, capsize=3, label=p)
         a.set_ylabel(name)
         a.set_xlabel("training iteration")  # on every panel: the grid's last row may be partly empty
-    if len(groups) > 1:
+    if len(series) > 1:
         ax.flat[0].legend(fontsize=7)
     for a in list(ax.flat)[len(names) :]:
         a.axis("off")
-    return _finish(fig, ax, "training iteration", log_csv, png, " · ".join([title or log_csv.parent.name, *groups]))
+    return _finish(fig, ax, "training iteration", log_csv, png, " · ".join([title or log_csv.parent.name, *series]))
 
 
 def _finish(fig, ax, xlabel: str, log_csv: Path, png: Path, title: str) -> Path:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from hmpzoo.train.curves import devices, plot_distill_log, plot_eval_log, plot_training_log, read_log
+from hmpzoo.train.curves import devices, eval_series, plot_distill_log, plot_eval_log, plot_training_log, read_log
 
 
 def test_curves_from_a_log_with_two_cards(tmp_path: Path) -> None:
@@ -62,5 +62,10 @@ def test_evaluation_curves_keep_protocols_apart(tmp_path: Path) -> None:
     rows += ["500,p64,80,75,85,0.4,3", "1000,p64,70,66,74,0.3,3", "1500,p1024,65,66,67,0.2,24"]
     log.write_text("\n".join(rows) + "\n")
     assert "protocol" not in read_log(log)  # a text column
+    series = eval_series(log)
+    assert list(series) == ["p64", "p1024"]
+    assert series["p64"]["err"] == ([500.0, 1000.0], [80.0, 70.0], [5.0, 4.0], [5.0, 4.0])
+    assert series["p1024"]["err"] == ([1500.0], [65.0], [0.0], [2.0])  # the CI above its point: clamped at 0
+    assert all(math.isnan(v) for v in series["p64"]["rate"][2])  # no CI columns: no error bars
     png = plot_eval_log(log, tmp_path / "eval_curves.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
