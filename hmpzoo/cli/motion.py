@@ -174,17 +174,14 @@ def sampling_cmd(
     spec = TrainSpec.model_validate_json((run_dir / "spec.json").read_text())
     if spec.task.name != "tracking":
         raise UserError(f"{run_dir}: a {spec.task.name} run; start sampling is the tracking task's")
-    state = load_file(str(run_dir / STATE_FILE))
-    keys = ("env.task.bin_failure_ema", "env.task.bin_visit_ema")  # `TrackingTask.state_dict` under the env part
-    if not all(k in state for k in keys):
-        raise UserError(f"{run_dir}: its training state holds no sampler statistics (saved before they existed)")
+    prefix = "env.task."  # the tracking task's state (`TrackingTask.state_dict`) under the training state's env part
+    saved = {k[len(prefix) :]: v for k, v in load_file(str(run_dir / STATE_FILE)).items() if k.startswith(prefix)}
     lib = MotionLibrary.from_spec(spec.task.motions, _robot(spec.robot), sampling=spec.task.sampling)
     sampler = lib.sampler
-    for key, mine in zip(keys, (sampler.fail_ema, sampler.visit_ema), strict=True):
-        if state[key].shape != mine.shape:
-            raise UserError(f"{run_dir}: {key} has {state[key].numel()} bins, {spec.task.motions} gives "
-                            f"{mine.numel()} (the motion set changed)")  # fmt: skip
-        mine.copy_(state[key])
+    try:
+        sampler.load_state_dict(saved)
+    except ValueError as e:
+        raise UserError(f"{run_dir}: its sampler statistics do not fit {spec.task.motions}: {e}") from None
     bins, clips = sampler.report(lib.clip_names, lib.fps)
     if json_:
         typer.echo(json.dumps({"run": str(run_dir), "bins": bins, "clips": clips}, indent=1))

@@ -157,6 +157,21 @@ class BinSampler:
                           "max_failures_per_1000_steps": max(seen) if seen else math.nan})  # fmt: skip
         return bins, clips
 
+    def state_dict(self) -> dict[str, Tensor]:
+        """The EMAs per bin (B,) of failures and of env-steps spent there: what a resumed run carries over."""
+        return {"bin_failure_ema": self.fail_ema, "bin_visit_ema": self.visit_ema}
+
+    def load_state_dict(self, state: dict[str, Tensor]) -> None:
+        """Copy saved EMAs in; ValueError if one is missing or has another bin count (another motion set)."""
+        for key, mine in self.state_dict().items():
+            if key not in state:
+                raise ValueError(f"{key}: not in the saved state (saved before the sampler kept it)")
+            saved = state[key]
+            if saved.shape != mine.shape:
+                raise ValueError(f"{key}: saved shape {tuple(saved.shape)}, the motion set has "
+                                 f"{tuple(mine.shape)} bins (another motion set?)")  # fmt: skip
+            mine.copy_(saved)
+
     def log_stats(self) -> dict[str, float]:
         """For the training log: the entropy of the bin distribution relative to log(B) (1: uniform; lower when
         focused on failures), and the share of starts of the clip that gets most of them now, beside its base

@@ -113,17 +113,11 @@ class TrackingTask:
         return self.lib.sampler.log_stats()
 
     def state_dict(self) -> dict[str, Tensor]:
-        """What a resumed training run carries over: the adaptive sampler's EMAs per bin (B,) of failures and of
-        env-steps spent there."""
-        return {"bin_failure_ema": self.lib.sampler.fail_ema, "bin_visit_ema": self.lib.sampler.visit_ema}
+        """What a resumed training run carries over: the adaptive sampler's EMAs (`BinSampler.state_dict`)."""
+        return self.lib.sampler.state_dict()
 
     def load_state_dict(self, state: dict[str, Tensor]) -> None:
-        for key, mine in self.state_dict().items():
-            saved = state[key]
-            if saved.shape != mine.shape:
-                raise ValueError(f"{key}: saved shape {tuple(saved.shape)}, the motion set has "
-                                 f"{tuple(mine.shape)} bins (another motion set?)")  # fmt: skip
-            mine.copy_(saved)
+        self.lib.sampler.load_state_dict(state)
 
     def advance(self) -> None:
         self.frame = self._next_frame()
